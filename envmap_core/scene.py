@@ -1,0 +1,644 @@
+"""Scene files: TOML (``schema = 1``) parsed into frozen, validated dataclasses.
+
+Both renderers read a scene only through this module, so that the cube-map
+renderer and the Mitsuba ground truth see the same camera, environment, objects
+and lights. The vocabulary is documented for users in ``scenes/README.md``.
+
+Every default is declared once, as the default of its dataclass field; a scene
+file names only what it uses. Parsing is strict: an unknown key, a wrong type,
+a value out of range, a contradiction (an image given to a material that does
+not use it), a missing or unreadable image, or NaN/Inf pixels in an image all
+raise :class:`SceneError`, whose one-line message names the file and the key
+path, e.g. ``flat_mirror.toml: objects[1].materal: unknown key (did you mean
+'material'?)``.
+
+Units: lengths in world units, angles in degrees, colours linear RGB. World
+space is right-handed with +Y up (Mitsuba's and OpenGL's convention).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import functools
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = [
+    "SCHEMA", "SceneError", "Camera", "Sky", "Environment", "Mirror", "Glass", "Texture", "Diffuse",
+    "Mix", "Material", "Object", "DirectionalLight", "Scene", "load_scene", "parse_scene",
+    "scene_to_dict", "dump_scene", "with_overrides", "scene_digest", "resolve_path",
+    "ENVIRONMENT_KINDS", "SHAPES", "DEFAULT_TESSELLATION", "PROCEDURAL_SOURCES", "MIX_SOURCES",
+]
+
+SCHEMA = 1
+ENVIRONMENT_KINDS = ("box", "distant")
+SHAPES = ("sphere", "plane", "box", "teapot", "mesh")
+PROCEDURAL_SOURCES = ("grid", "gradient", "sky")
+MIX_SOURCES = ("reflection", "refraction", "texture", "diffuse")
+_ENV_SOURCES = ("faces", "cross", "equirect", "procedural")
+DEFAULT_TESSELLATION = {"sphere": 64, "plane": 1, "teapot": 16}   # per shape that takes one
+
+
+class SceneError(ValueError):
+    """A scene file is invalid; the message is one line naming the file and the key path."""
+
+
+# --------------------------------------------------------------------------- value parsers
+# Each parser takes (value, where) and returns the checked value or raises _Invalid.
+
+class _Invalid(Exception):
+    pass
+
+
+def _number(value, where):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _Invalid(f"expected a number, got {_show(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise _Invalid(f"must be finite, got {value}")
+    return value
+
+
+def _real(lo=-math.inf, hi=math.inf, *, lo_open=False, hi_open=False):
+    def parse(value, where):
+        value = _number(value, where)
+        if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
+            raise _Invalid(f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'},"
+                           f" got {value:g}")
+        return value
+    return parse
+
+
+def _integer(lo=-math.inf, hi=math.inf):
+    def parse(value, where):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _Invalid(f"expected an integer, got {_show(value)}")
+        if value < lo or value > hi:
+            raise _Invalid(f"must be in [{lo:g}, {hi:g}], got {value}")
+        return value
+    return parse
+
+
+def _vector(n, element=_number):
+    def parse(value, where):
+        if not isinstance(value, list) or len(value) != n:
+            raise _Invalid(f"expected a list of {n} numbers, got {_show(value)}")
+        return tuple(element(v, where) for v in value)
+    return parse
+
+
+def _colour(value, where):
+    """A linear RGB colour: one number (grey) or three, each >= 0."""
+    rgb = (_number(value, where),) * 3 if not isinstance(value, list) else _vector(3)(value, where)
+    if min(rgb) < 0:
+        raise _Invalid(f"colour components must be >= 0, got {list(rgb)}")
+    return rgb
+
+
+def _scale(value, where):
+    """A uniform scale (one number) or one per axis; never zero."""
+    xyz = (_number(value, where),) * 3 if not isinstance(value, list) else _vector(3)(value, where)
+    if 0.0 in xyz:
+        raise _Invalid("scale must be non-zero")
+    return xyz[0] if len(set(xyz)) == 1 and not isinstance(value, list) else xyz
+
+
+def _unit_direction(value, where):
+    d = _vector(3)(value, where)
+    if math.hypot(*d) < 1e-12:
+        raise _Invalid("direction must be non-zero")
+    return d
+
+
+def _choice(*options):
+    def parse(value, where):
+        if value not in options:
+            raise _Invalid(f"expected one of {', '.join(map(repr, options))}, got {_show(value)}")
+        return value
+    return parse
+
+
+def _string(value, where):
+    if not isinstance(value, str) or not value:
+        raise _Invalid(f"expected a non-empty string, got {_show(value)}")
+    return value
+
+
+def _show(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _spec(default=dataclasses.MISSING, parse: Callable = _number, **kwargs):
+    """A dataclass field with its single default and its parser."""
+    if isinstance(default, (list, dict)):
+        raise TypeError("use tuples for defaults")
+    return field(default=default, metadata={"parse": parse}, **kwargs)
+
+
+# --------------------------------------------------------------------------- the scene model
+
+@dataclass(frozen=True)
+class Camera:
+    """A perspective pinhole camera (Mitsuba's ``perspective`` sensor; see :mod:`envmap_core.camera`)."""
+    origin: tuple[float, float, float] = _spec((0.0, 1.0, 6.0), _vector(3))   # eye position, world
+    target: tuple[float, float, float] = _spec((0.0, 0.5, 0.0), _vector(3))   # looked-at point, world
+    up: tuple[float, float, float] = _spec((0.0, 1.0, 0.0), _unit_direction)  # approximate up, world
+    fov: float = _spec(40.0, _real(0, 180, lo_open=True, hi_open=True))     # horizontal, degrees
+    resolution: tuple[int, int] = _spec((512, 512), _vector(2, _integer(1, 16384)))  # width, height
+    near_clip: float = _spec(0.01, _real(0, lo_open=True))                   # Mitsuba's default
+
+
+@dataclass(frozen=True)
+class Sky:
+    """Parameters of Mitsuba's ``sunsky`` emitter, baked into an equirect for ``procedural = "sky"``."""
+    sun_direction: tuple[float, float, float] = _spec((0.3, 0.6, -0.75), _unit_direction)  # towards the sun
+    turbidity: float = _spec(3.0, _real(1, 10))
+    resolution: tuple[int, int] = _spec((512, 256), _vector(2, _integer(8, 8192)))  # equirect width, height
+
+
+@dataclass(frozen=True)
+class Environment:
+    """What surrounds the scene: exactly one image source, shown as a box or at infinity.
+
+    ``kind = "box"``: six emissive walls of the axis-aligned cube ``center +- half_size``
+    (the seed's distance d); ``"distant"``: the same directions at infinity.
+    """
+    kind: str = _spec("box", _choice(*ENVIRONMENT_KINDS))
+    center: tuple[float, float, float] = _spec((0.0, 0.0, 0.0), _vector(3))
+    half_size: float = _spec(100.0, _real(0, lo_open=True))
+    faces: str | None = _spec(None, _string)        # image pattern with {face} in px nx py ny pz nz
+    cross: str | None = _spec(None, _string)        # horizontal-cross image
+    equirect: str | None = _spec(None, _string)     # Mitsuba lat-long image
+    procedural: str | None = _spec(None, _choice(*PROCEDURAL_SOURCES))
+    face_size: int = _spec(256, _integer(1, 8192))  # cube-map face resolution, texels
+    sky: Sky | None = _spec(None, None)             # only with procedural = "sky"
+
+    @property
+    def source(self) -> tuple[str, str]:
+        """(kind of source, its value), e.g. ("faces", "assets/room/{face}.png")."""
+        return next((name, getattr(self, name)) for name in _ENV_SOURCES if getattr(self, name))
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """A perfect mirror (Mitsuba: ``conductor`` with ``material = "none"``)."""
+    type: str = field(default="mirror", init=False)
+
+
+@dataclass(frozen=True)
+class Glass:
+    """A smooth dielectric of index ``ior`` in vacuum (outside index exactly 1)."""
+    type: str = field(default="glass", init=False)
+    ior: float = _spec(1.5, _real(0, lo_open=True))
+
+
+@dataclass(frozen=True)
+class Texture:
+    """An unlit image: radiance = the texel at the surface's uv (row 0 = v 0)."""
+    type: str = field(default="texture", init=False)
+    image: str = _spec(parse=_string)
+
+
+@dataclass(frozen=True)
+class Diffuse:
+    """The seed's Phong terms over a Lambertian albedo, lit by the scene's directional lights.
+
+    Radiance = albedo * (ka + kd * sum_l E_l max(0, n.l) / pi) + ks * sum_l E_l max(0, r.l)^shininess.
+    """
+    type: str = field(default="diffuse", init=False)
+    albedo: tuple[float, float, float] = _spec((0.5, 0.5, 0.5), _colour)
+    ka: float = _spec(0.0, _real(0, 1))
+    kd: float = _spec(1.0, _real(0, 1))
+    ks: float = _spec(0.0, _real(0, 1))
+    shininess: float = _spec(32.0, _real(0, lo_open=True))
+
+
+@dataclass(frozen=True)
+class Mix:
+    """The seed's IV.B: K = sum c_i K_i over reflection, refraction, texture and diffuse (sum c_i = 1)."""
+    type: str = field(default="mix", init=False)
+    reflection: float = _spec(0.0, _real(0, 1))
+    refraction: float = _spec(0.0, _real(0, 1))
+    texture: float = _spec(0.0, _real(0, 1))
+    diffuse: float = _spec(0.0, _real(0, 1))
+    ior: float | None = _spec(None, _real(0, lo_open=True))                 # refraction's index
+    image: str | None = _spec(None, _string)                                 # texture's image
+    albedo: tuple[float, float, float] | None = _spec(None, _colour)        # diffuse's albedo
+
+    @property
+    def weights(self) -> dict[str, float]:
+        """The non-zero weights, by source name."""
+        return {name: getattr(self, name) for name in MIX_SOURCES if getattr(self, name) > 0}
+
+
+Material = Mirror | Glass | Texture | Diffuse | Mix
+_MATERIALS = {cls.__dataclass_fields__["type"].default: cls for cls in (Mirror, Glass, Texture, Diffuse, Mix)}
+
+
+@dataclass(frozen=True)
+class Object:
+    """A triangle mesh placed in the world: p_world = position + Rz Ry Rx (scale * p_object)."""
+    name: str = _spec(parse=_string)
+    shape: str = _spec(parse=_choice(*SHAPES))
+    material: Material = _spec(parse=None)
+    tessellation: int | None = _spec(None, _integer(1, 4096))   # DEFAULT_TESSELLATION[shape] when absent
+    path: str | None = _spec(None, _string)                     # OBJ file, shape = "mesh" only
+    position: tuple[float, float, float] = _spec((0.0, 0.0, 0.0), _vector(3))
+    rotation: tuple[float, float, float] = _spec((0.0, 0.0, 0.0), _vector(3))  # degrees about x, y, z
+    scale: float | tuple[float, float, float] = _spec(1.0, _scale)
+
+
+@dataclass(frozen=True)
+class DirectionalLight:
+    """A light at infinity (Mitsuba ``directional``): ``direction`` is the way the light travels."""
+    type: str = field(default="directional", init=False)
+    direction: tuple[float, float, float] = _spec((0.0, -1.0, 0.0), _unit_direction)
+    irradiance: tuple[float, float, float] = _spec((1.0, 1.0, 1.0), _colour)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A whole scene; ``path`` is the file it came from (relative paths resolve against its folder)."""
+    camera: Camera
+    environment: Environment
+    objects: tuple[Object, ...]
+    lights: tuple[DirectionalLight, ...] = ()
+    description: str = ""
+    path: Path = field(default=Path("scene.toml"), compare=False)
+
+    @property
+    def name(self) -> str:
+        return self.path.stem
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent
+
+
+# --------------------------------------------------------------------------- parsing
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene file.
+
+    Raises
+    ------
+    SceneError
+        One line naming the file and the key path, for any problem with the file.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise SceneError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise SceneError(f"{path}: cannot read: {_first_line(error)}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise SceneError(f"{path}: not valid TOML: {_first_line(error)}") from None
+    return parse_scene(data, path)
+
+
+def parse_scene(data: dict[str, Any], path: str | Path = "scene.toml") -> Scene:
+    """Validate a scene given as the dict that ``tomllib`` reads; ``path`` names it in errors."""
+    path = Path(path)
+    where = _Where(path.name, "")
+    try:
+        return _parse_root(data, where, path)
+    except _Located as error:
+        raise SceneError(str(error)) from None
+
+
+class _Located(Exception):
+    pass
+
+
+@dataclass(frozen=True)
+class _Where:
+    file: str
+    key: str
+
+    def __truediv__(self, key) -> "_Where":
+        if isinstance(key, int):
+            return _Where(self.file, f"{self.key}[{key}]")
+        return _Where(self.file, f"{self.key}.{key}" if self.key else key)
+
+    def fail(self, message: str):
+        raise _Located(f"{self.file}: {self.key}: {message}" if self.key else f"{self.file}: {message}")
+
+
+def _parse_root(data, where: _Where, path: Path) -> Scene:
+    _check_keys(data, ("schema", "description", "camera", "environment", "objects", "lights"), where)
+    if "schema" not in data:
+        where.fail(f"missing key 'schema' (this version reads schema = {SCHEMA})")
+    if data["schema"] != SCHEMA:
+        (where / "schema").fail(f"unsupported schema {_show(data['schema'])} (this version reads {SCHEMA})")
+    camera = _parse_dataclass(Camera, _table(data, "camera", where), where / "camera")
+    environment = _parse_environment(_table(data, "environment", where), where / "environment", path)
+    objects = tuple(_parse_object(table, where / "objects" / i, path)
+                    for i, table in enumerate(_array_of_tables(data, "objects", where, required=True)))
+    _check_unique_names(objects, where)
+    lights = tuple(_parse_light(table, where / "lights" / i)
+                   for i, table in enumerate(_array_of_tables(data, "lights", where, required=False)))
+    description = _apply(_string, data["description"], where / "description") if "description" in data else ""
+    scene = Scene(camera, environment, objects, lights, description, path)
+    _check_camera(scene.camera, where / "camera")
+    _check_lights_used(scene, where)
+    return scene
+
+
+def _table(data, key, where, *, required=True) -> dict:
+    if key not in data:
+        if required:
+            where.fail(f"missing table [{key}]")
+        return {}
+    if not isinstance(data[key], dict):
+        (where / key).fail(f"expected a table, got {_show(data[key])}")
+    return data[key]
+
+
+def _array_of_tables(data, key, where, *, required) -> list[dict]:
+    tables = data.get(key, [])
+    if required and not tables:
+        where.fail(f"missing [[{key}]]: a scene needs at least one")
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        (where / key).fail(f"expected an array of tables [[{key}]]")
+    return tables
+
+
+def _check_keys(table: dict, known, where: _Where):
+    for key in table:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else f" (expected one of {', '.join(known)})"
+            (where / key).fail(f"unknown key{hint}")
+
+
+def _parse_dataclass(cls, table: dict, where: _Where, *, parsed=None):
+    """Build ``cls`` from ``table`` with each field's parser; absent keys take the field's default.
+
+    ``parsed`` holds fields already parsed by the caller (nested tables).
+    """
+    parsed = parsed or {}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name not in parsed}
+    _check_keys(table, tuple(fields) + tuple(parsed), where)
+    values = dict(parsed)
+    for name, f in fields.items():
+        if name in table:
+            values[name] = _apply(f.metadata["parse"], table[name], where / name)
+        elif f.default is dataclasses.MISSING:
+            where.fail(f"missing key '{name}'")
+    return cls(**values)
+
+
+def _apply(parse, value, where: _Where):
+    try:
+        return parse(value, where)
+    except _Invalid as error:
+        where.fail(str(error))
+
+
+def _first_line(error) -> str:
+    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+
+
+def _check_camera(camera: Camera, where: _Where):
+    forward = np.subtract(camera.target, camera.origin)
+    if np.linalg.norm(forward) < 1e-12:
+        (where / "target").fail("target coincides with origin")
+    if np.linalg.norm(np.cross(forward / np.linalg.norm(forward), camera.up)) < 1e-6 * np.linalg.norm(camera.up):
+        (where / "up").fail("up is parallel to the viewing direction")
+
+
+def _parse_environment(table: dict, where: _Where, path: Path) -> Environment:
+    env = _parse_dataclass(Environment, table, where, parsed={"sky": None})
+    given = [name for name in _ENV_SOURCES if getattr(env, name) is not None]
+    if len(given) != 1:
+        where.fail(f"give exactly one image source of {', '.join(_ENV_SOURCES)}"
+                   + (f" (got {', '.join(given)})" if given else ""))
+    if "sky" in table:
+        if env.procedural != "sky":
+            (where / "sky").fail('only used with procedural = "sky"')
+        sky = _parse_dataclass(Sky, _table(table, "sky", where), where / "sky")
+        env = dataclasses.replace(env, sky=sky)
+    elif env.procedural == "sky":
+        env = dataclasses.replace(env, sky=Sky())
+    if env.faces is not None:
+        if "{face}" not in env.faces:
+            (where / "faces").fail("pattern must contain {face}")
+        for face in ("px", "nx", "py", "ny", "pz", "nz"):
+            _check_image(path, env.faces.replace("{face}", face), where / "faces")
+    for name in ("cross", "equirect"):
+        if getattr(env, name) is not None:
+            _check_image(path, getattr(env, name), where / name)
+    return env
+
+
+def _parse_object(table: dict, where: _Where, path: Path) -> Object:
+    _check_keys(table, tuple(f.name for f in dataclasses.fields(Object)), where)
+    material = _parse_material(table.get("material"), where / "material", path)
+    obj = _parse_dataclass(Object, table, where, parsed={"material": material})
+    if obj.tessellation is None and obj.shape in DEFAULT_TESSELLATION:
+        obj = dataclasses.replace(obj, tessellation=DEFAULT_TESSELLATION[obj.shape])
+    if obj.shape == "mesh":
+        if obj.path is None:
+            where.fail('shape "mesh" needs path = "file.obj"')
+        resolved = resolve_path(path, obj.path)
+        if not resolved.is_file():
+            (where / "path").fail(f"no such file {obj.path!r}")
+    elif obj.path is not None:
+        (where / "path").fail(f'only used with shape = "mesh", not {obj.shape!r}')
+    if obj.tessellation is not None and obj.shape in ("box", "mesh"):
+        (where / "tessellation").fail(f"not used by shape {obj.shape!r}")
+    return obj
+
+
+def _parse_material(table, where: _Where, path: Path) -> Material:
+    if table is None:
+        where.fail("missing key (e.g. material = { type = \"mirror\" })")
+    if not isinstance(table, dict):
+        where.fail(f"expected a table, got {_show(table)}")
+    kind = table.get("type")
+    if kind not in _MATERIALS:
+        (where / "type").fail(f"expected one of {', '.join(map(repr, _MATERIALS))}, got {_show(kind)}")
+    material = _parse_dataclass(_MATERIALS[kind], {k: v for k, v in table.items() if k != "type"}, where)
+    if isinstance(material, Mix):
+        material = _check_mix(material, where)
+    for key in ("image",):
+        if getattr(material, key, None) is not None:
+            _check_image(path, material.image, where / key)
+    return material
+
+
+def _check_mix(mix: Mix, where: _Where) -> Mix:
+    total = sum(getattr(mix, name) for name in MIX_SOURCES)
+    if abs(total - 1.0) > 1e-6:
+        where.fail(f"weights {', '.join(MIX_SOURCES)} must sum to 1, got {total:.9g}")
+    needs = {"ior": "refraction", "image": "texture", "albedo": "diffuse"}
+    for key, source in needs.items():
+        used = getattr(mix, source) > 0
+        if getattr(mix, key) is not None and not used:
+            (where / key).fail(f"given but the {source} weight is 0")
+    if mix.texture > 0 and mix.image is None:
+        where.fail("the texture weight needs image = \"file\"")
+    defaults = {"ior": Glass().ior, "albedo": Diffuse().albedo}   # the same defaults as the pure materials
+    return dataclasses.replace(mix, **{key: value for key, value in defaults.items()
+                                       if getattr(mix, key) is None and getattr(mix, needs[key]) > 0})
+
+
+def _parse_light(table: dict, where: _Where) -> DirectionalLight:
+    if table.get("type", "directional") != "directional":
+        (where / "type").fail(f"expected 'directional', got {_show(table.get('type'))}")
+    return _parse_dataclass(DirectionalLight, {k: v for k, v in table.items() if k != "type"}, where)
+
+
+def _check_unique_names(objects, where: _Where):
+    seen = set()
+    for i, obj in enumerate(objects):
+        if obj.name in seen:
+            (where / "objects" / i / "name").fail(f"duplicate object name {obj.name!r}")
+        seen.add(obj.name)
+
+
+def _check_lights_used(scene: Scene, where: _Where):
+    lit = any(isinstance(o.material, Diffuse) or (isinstance(o.material, Mix) and o.material.diffuse > 0)
+              for o in scene.objects)
+    if scene.lights and not lit:
+        (where / "lights").fail("no diffuse material uses these lights")
+
+
+def resolve_path(scene_path: str | Path, relative: str) -> Path:
+    """A path from a scene file, resolved against the scene file's folder."""
+    return (Path(scene_path).parent / relative).resolve()
+
+
+def _check_image(scene_path: Path, relative: str, where: _Where):
+    from .image_io import ImageError, check_finite, read_image
+    resolved = resolve_path(scene_path, relative)
+    if not resolved.is_file():
+        where.fail(f"no such image {relative!r}")
+    try:
+        check_finite(read_image(resolved), relative)
+    except ImageError as error:
+        where.fail(_first_line(error).replace(str(resolved), relative))
+
+
+# --------------------------------------------------------------------------- dumping and overrides
+
+def scene_to_dict(scene: Scene) -> dict[str, Any]:
+    """The fully resolved scene (every default filled in) as a TOML-ready dict; ``parse_scene`` inverts it."""
+    def plain(value):
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)
+                    if getattr(value, f.name) is not None}
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        return value
+    data = {"schema": SCHEMA}
+    if scene.description:
+        data["description"] = scene.description
+    data["camera"] = plain(scene.camera)
+    data["environment"] = plain(scene.environment)
+    data["objects"] = [plain(o) for o in scene.objects]
+    if scene.lights:
+        data["lights"] = [plain(light) for light in scene.lights]
+    return data
+
+
+def dump_scene(scene: Scene) -> str:
+    """The fully resolved scene as TOML text (``load_scene`` reads it back to an equal scene)."""
+    data = scene_to_dict(scene)
+    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items() if not isinstance(value, (dict, list))]
+    for key, value in data.items():
+        tables = [value] if isinstance(value, dict) else value if isinstance(value, list) else []
+        for table in tables:
+            lines += ["", f"[{key}]" if isinstance(value, dict) else f"[[{key}]]"]
+            lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+            for k, v in table.items():
+                if isinstance(v, dict):
+                    lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    return str(value)
+
+
+_KEY_STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
+
+
+def with_overrides(scene: Scene, overrides: dict[str, Any]) -> Scene:
+    """A copy of ``scene`` with values replaced by key path, e.g. ``{"objects[0].position[0]": 1.5}``.
+
+    The result is validated like a scene file; a key path that does not exist raises SceneError.
+    """
+    data = scene_to_dict(scene)
+    for key_path, value in overrides.items():
+        _set_by_key_path(data, key_path, value, scene.path.name)
+    return parse_scene(data, scene.path)
+
+
+def _set_by_key_path(data, key_path: str, value, file: str):
+    steps = [(name, int(index) if index else None) for name, index in _KEY_STEP.findall(key_path)]
+    if not steps or "".join(m.group(0) for m in _KEY_STEP.finditer(key_path)).replace(".", "") != \
+            key_path.replace(".", ""):
+        raise SceneError(f"{file}: {key_path}: not a key path")
+    node = data
+    for depth, (name, index) in enumerate(steps):
+        key = name or index
+        last = depth == len(steps) - 1
+        try:
+            if last:
+                if isinstance(node, dict) or (isinstance(node, list) and key < len(node)):
+                    node[key] = value
+                    return
+                raise KeyError(key)
+            node = node[key]
+        except (KeyError, IndexError, TypeError):
+            raise SceneError(f"{file}: {key_path}: no such key") from None
+
+
+def scene_digest(scene: Scene) -> str:
+    """SHA-256 of the resolved scene and the bytes of every file it references (for caches)."""
+    digest = hashlib.sha256(dump_scene(scene).encode())
+    for relative in _referenced_files(scene):
+        digest.update(relative.encode())
+        digest.update(_file_digest(resolve_path(scene.path, relative)))
+    return digest.hexdigest()
+
+
+def _referenced_files(scene: Scene) -> list[str]:
+    env = scene.environment
+    files = [env.faces.replace("{face}", f) for f in ("px", "nx", "py", "ny", "pz", "nz")] if env.faces else []
+    files += [name for name in (env.cross, env.equirect) if name]
+    for obj in scene.objects:
+        files += [name for name in (obj.path, getattr(obj.material, "image", None)) if name]
+    return files
+
+
+@functools.lru_cache(maxsize=256)
+def _file_digest_cached(path: Path, mtime_ns: int, size: int) -> bytes:
+    return hashlib.sha256(path.read_bytes()).digest()
+
+
+def _file_digest(path: Path) -> bytes:
+    stat = path.stat()
+    return _file_digest_cached(path, stat.st_mtime_ns, stat.st_size)
