@@ -1,0 +1,139 @@
+"""The ``envmap-compare`` command line: parses arguments and dispatches to library functions.
+
+Every command returns an exit code: 0 success, 1 warnings only (``check``), 2 bad input or a
+failed check. Bad input is reported as one line on stderr, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from envmap_core.backend import BackendUnavailable
+from envmap_core.image_io import ImageError
+from envmap_core.scene import SceneError
+
+from .errors import InputError
+
+__all__ = ["main", "build_parser"]
+
+_USER_ERRORS = (SceneError, ImageError, BackendUnavailable, InputError)
+REPO_SCENES = Path("scenes")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="envmap-compare",
+                                     description="How far is environment mapping from ray tracing?")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    scene = commands.add_parser("scene", help="validate or print scene files")
+    scene_commands = scene.add_subparsers(dest="scene_command", required=True, metavar="ACTION")
+    check = scene_commands.add_parser("check", help="validate scene files")
+    check.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    dump = scene_commands.add_parser("dump", help="print the fully resolved scene as TOML")
+    dump.add_argument("file", type=Path, metavar="FILE")
+
+    render = commands.add_parser("render", help="render a scene with a cube-map method")
+    render.add_argument("scene", type=Path)
+    render.add_argument("--method", default="per_pixel_eye")
+    render.add_argument("--fresnel", default="exact", help="none | schlick | exact (glass)")
+    render.add_argument("--ss", type=int, default=1, help="sub-pixel grid ss x ss per pixel")
+    render.add_argument("-o", "--output", type=Path, required=True, help="out.exr (linear) or out.png (sRGB)")
+
+    bench = commands.add_parser("bench", help="time the cube-map renderer, write JSON")
+    bench.add_argument("-o", "--output", type=Path, default=Path("reports/bench.json"))
+    bench.add_argument("--quick", action="store_true", help="fewer sizes and frames")
+    bench.add_argument("--gl-peer", type=Path, default=None,
+                       help="path of the OpenGL reference renderer gl_peer.py, timed in the same run")
+
+    groundtruth = commands.add_parser("groundtruth", help="render a scene's ray-traced reference")
+    groundtruth.add_argument("scene", type=Path)
+    groundtruth.add_argument("--integrator", choices=("deterministic", "path"), default="deterministic")
+    groundtruth.add_argument("--spp", type=int, default=None, help="samples per pixel (path)")
+    groundtruth.add_argument("--ss", type=int, default=None, help="sub-pixel grid (deterministic)")
+    groundtruth.add_argument("--variant", default=None, help="llvm_ad_rgb (default) | cuda_ad_rgb | scalar_rgb")
+    groundtruth.add_argument("--no-cache", action="store_true")
+    groundtruth.add_argument("-o", "--output", type=Path, required=True)
+
+    report = commands.add_parser("report", help="accuracy report of every method against ray tracing")
+    report.add_argument("scenes", nargs="*", type=Path, metavar="SCENE")
+    report.add_argument("--out", type=Path, default=Path("reports/latest"))
+    report.add_argument("--quick", action="store_true", help="small resolution, for CI")
+    report.add_argument("--no-cache", action="store_true")
+
+    sweep = commands.add_parser("sweep", help="parameter sweeps with failure curves")
+    sweep.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    sweep.add_argument("--out", type=Path, default=Path("reports/sweeps"))
+    sweep.add_argument("--quick", action="store_true")
+
+    regress = commands.add_parser("check", help="fail when a method regresses below the thresholds")
+    regress.add_argument("--thresholds", type=Path, default=Path("reports/thresholds.toml"))
+    regress.add_argument("--quick", action="store_true")
+    regress.add_argument("--json", action="store_true", help="print the result as JSON")
+    regress.add_argument("--update", action="store_true", help="rewrite the thresholds from measurements")
+    regress.add_argument("--out", type=Path, default=Path("reports/check"))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _DISPATCH[args.command](args)
+    except _USER_ERRORS as error:
+        print(f"envmap-compare: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("envmap-compare: interrupted", file=sys.stderr)
+        return 130
+
+
+# ---------------------------------------------------------------------------- commands
+
+def _cmd_scene(args) -> int:
+    from envmap_core.scene import dump_scene, load_scene
+    if args.scene_command == "dump":
+        sys.stdout.write(dump_scene(load_scene(args.file)))
+        return 0
+    failures = 0
+    for path in args.files:
+        try:
+            scene = load_scene(path)
+        except SceneError as error:
+            print(f"envmap-compare: {error}", file=sys.stderr)
+            failures += 1
+        else:
+            print(f"{path}: ok ({len(scene.objects)} objects, {scene.environment.kind} environment)")
+    return 2 if failures else 0
+
+
+def _cmd_render(args) -> int:
+    raise InputError("render: not available yet")
+
+
+def _cmd_bench(args) -> int:
+    raise InputError("bench: not available yet")
+
+
+def _cmd_groundtruth(args) -> int:
+    raise InputError("groundtruth: not available yet")
+
+
+def _cmd_report(args) -> int:
+    raise InputError("report: not available yet")
+
+
+def _cmd_sweep(args) -> int:
+    raise InputError("sweep: not available yet")
+
+
+def _cmd_check(args) -> int:
+    raise InputError("check: not available yet")
+
+
+_DISPATCH = {"scene": _cmd_scene, "render": _cmd_render, "bench": _cmd_bench,
+             "groundtruth": _cmd_groundtruth, "report": _cmd_report, "sweep": _cmd_sweep,
+             "check": _cmd_check}
+
+if __name__ == "__main__":
+    sys.exit(main())
