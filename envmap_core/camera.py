@@ -96,7 +96,7 @@ def project(frame: CameraFrame, p_world: np.ndarray) -> tuple[np.ndarray, np.nda
 def unproject(frame: CameraFrame, p_screen: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """p_camera [..., 3] of the point at screen position [..., 2] and depth z_camera [...]."""
     p_screen = np.asarray(p_screen, float)
-    depth = np.asarray(depth, float)
+    depth = np.broadcast_to(np.asarray(depth, float), p_screen.shape[:-1])
     x = (p_screen[..., 0] - frame.width / 2) * depth / frame.focal
     y = -(p_screen[..., 1] - frame.height / 2) * depth / frame.focal
     return np.stack([x, y, depth], -1)

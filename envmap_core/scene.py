@@ -299,11 +299,11 @@ def load_scene(path: str | Path) -> Scene:
     try:
         data = tomllib.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
-        raise SceneError(f"{path}: no such file") from None
+        raise SceneError(f"{path.name}: no such file") from None
     except (OSError, UnicodeDecodeError) as error:
-        raise SceneError(f"{path}: cannot read: {_first_line(error)}") from None
+        raise SceneError(f"{path.name}: cannot read: {_first_line(error)}") from None
     except tomllib.TOMLDecodeError as error:
-        raise SceneError(f"{path}: not valid TOML: {_first_line(error)}") from None
+        raise SceneError(f"{path.name}: not valid TOML: {_first_line(error)}") from None
     return parse_scene(data, path)
 
 
