@@ -1,0 +1,273 @@
+"""Image metrics of a test image against a reference: PSNR, SSIM, FLIP and relMSE.
+
+Scored images
+-------------
+Every renderer in this project produces *linear* RGB, float32 ``[H, W, 3]``. The picture-based
+metrics (PSNR, SSIM, FLIP) score what a viewer of an 8-bit display sees, so both images are first
+brought to one convention, :func:`to_display`:
+
+    linear values clipped to [0, 1], then sRGB-encoded (IEC 61966-2-1); ``data_range = 1``.
+
+The clip means that radiance above 1 (a bright sky, a sun) counts as white in both images: two
+different over-exposed values score as equal. That is why :func:`relmse` is computed on the
+*linear* values without clipping; it is the metric to read for HDR scenes (a reference whose
+maximum exceeds 1, see :func:`is_hdr`).
+
+Masks
+-----
+``mask`` is bool ``[H, W]``, True on the pixels of interest (the reflective or refractive object).
+Masked PSNR and relMSE average over the masked pixels; masked FLIP is the mean of FLIP's error map
+over the mask; masked SSIM is the mean of the SSIM map over the mask *eroded by 5 pixels*
+(``SSIM_BORDER``): the SSIM window (11 x 11 gaussian, sigma 1.5) of a pixel within 5 px of the
+mask's edge straddles the background, and the image's own 5-px border is dropped as scikit-image
+drops it for the whole-image mean. An empty (eroded) mask gives NaN.
+
+Errors
+------
+A shape mismatch, a non-3-channel image, NaN or Inf values, an image smaller than the SSIM window
+or a mask of the wrong shape raise :class:`ValueError` saying which. FLIP is only ever called with
+validated, finite, C-contiguous float32 arrays in [0, 1]: its Python wrapper calls ``sys.exit`` on
+bad input.
+
+References
+----------
+Z. Wang, A. C. Bovik, H. R. Sheikh, E. P. Simoncelli, "Image quality assessment: from error
+visibility to structural similarity", IEEE TIP 13(4), 2004.
+P. Andersson et al., "FLIP: A Difference Evaluator for Alternating Images", HPG 2020.
+F. Rousselle, C. Knaus, M. Zwicker, "Adaptive sampling and reconstruction using greedy error
+minimization", SIGGRAPH Asia 2011 (relMSE with eps = 0.01).
+"""
+
+from __future__ import annotations
+
+import math
+
+import flip_evaluator
+import numpy as np
+from scipy import ndimage
+from skimage.metrics import structural_similarity
+
+from envmap_core.image_io import linear_to_srgb
+
+__all__ = ["SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
+           "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "score"]
+
+SCORED_IMAGES = "linear RGB clipped to [0, 1], then sRGB-encoded; data_range 1"
+SSIM_BORDER = 5           # px removed from the mask for masked SSIM (the SSIM window's radius)
+RELMSE_EPS = 0.01         # relMSE denominator offset (Rousselle et al. 2011)
+METRIC_NAMES = ("psnr", "ssim", "flip", "relmse")
+_SSIM_OPTIONS = dict(gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
+                     channel_axis=-1, data_range=1.0)   # Wang et al. 2004
+_SSIM_WINDOW = 11         # 2 * int(3.5 * 1.5 + 0.5) + 1: skimage's window for sigma 1.5
+
+
+# ---------------------------------------------------------------------------- checks
+
+def _check_image(image, what: str) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[-1] != 3:
+        raise ValueError(f"{what}: expected an image of shape [H, W, 3], got {image.shape}")
+    if not np.issubdtype(image.dtype, np.number) or np.issubdtype(image.dtype, np.complexfloating):
+        raise ValueError(f"{what}: expected real numbers, got dtype {image.dtype}")
+    bad = ~np.isfinite(image)
+    if bad.any():
+        nan, inf = int(np.isnan(image).sum()), int(np.isinf(image).sum())
+        raise ValueError(f"{what}: {nan} NaN and {inf} Inf values")
+    return image.astype(np.float32, copy=False)
+
+
+def _check_pair(image_true, image_test, mask):
+    image_true = _check_image(image_true, "image_true")
+    image_test = _check_image(image_test, "image_test")
+    if image_true.shape != image_test.shape:
+        raise ValueError(f"shape mismatch: image_true {image_true.shape}, image_test {image_test.shape}")
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != image_true.shape[:2]:
+            raise ValueError(f"mask: expected shape {image_true.shape[:2]}, got {mask.shape}")
+        if mask.dtype != np.bool_:
+            raise ValueError(f"mask: expected dtype bool, got {mask.dtype}")
+    return image_true, image_test, mask
+
+
+def to_display(image_linear) -> np.ndarray:
+    """The scored image: float32 [H, W, 3] linear -> clipped to [0, 1] -> sRGB-encoded, C-contiguous."""
+    return np.ascontiguousarray(linear_to_srgb(np.clip(image_linear, 0.0, 1.0)), dtype=np.float32)
+
+
+def is_hdr(image_true) -> bool:
+    """True when the reference has linear values above 1 (clipped in the scored images)."""
+    return bool(np.max(image_true) > 1.0)
+
+
+# ---------------------------------------------------------------------------- PSNR
+
+def psnr(image_true, image_test, *, mask=None) -> float:
+    """Peak signal-to-noise ratio, dB, of the scored images (peak 1).
+
+    Parameters
+    ----------
+    image_true, image_test : array_like, float [H, W, 3]
+        Linear RGB, reference and test.
+    mask : bool [H, W], optional
+        Average the squared error over these pixels only (all three channels).
+
+    Returns
+    -------
+    float
+        ``10 log10(1 / MSE)``; ``inf`` for identical scored images, NaN for an empty mask.
+    """
+    image_true, image_test, mask = _check_pair(image_true, image_test, mask)
+    squared = (to_display(image_true).astype(np.float64) - to_display(image_test)) ** 2
+    if mask is not None:
+        if not mask.any():
+            return math.nan
+        squared = squared[mask]
+    mse = float(squared.mean())
+    return math.inf if mse == 0.0 else 10.0 * math.log10(1.0 / mse)
+
+
+# ---------------------------------------------------------------------------- SSIM
+
+def ssim_map(image_true, image_test) -> np.ndarray:
+    """The SSIM map, float64 [H, W, 3] (one per channel), of the scored images, Wang et al. 2004 settings."""
+    image_true, image_test, _ = _check_pair(image_true, image_test, None)
+    if min(image_true.shape[:2]) < _SSIM_WINDOW:
+        raise ValueError(f"SSIM needs images of at least {_SSIM_WINDOW} x {_SSIM_WINDOW} pixels, "
+                         f"got {image_true.shape[1]} x {image_true.shape[0]}")
+    _, full = structural_similarity(to_display(image_true).astype(np.float64),
+                                    to_display(image_test).astype(np.float64), full=True, **_SSIM_OPTIONS)
+    return full
+
+
+def _ssim_region(mask: np.ndarray | None, shape) -> np.ndarray:
+    """Pixels averaged for SSIM: the image (or the mask) minus a SSIM_BORDER-px border, bool [H, W]."""
+    region = np.ones(shape, bool) if mask is None else mask
+    # border_value 0: the image's own edge erodes too, as skimage crops it for the whole-image mean
+    return ndimage.binary_erosion(region, structure=np.ones((3, 3), bool), iterations=SSIM_BORDER,
+                                  border_value=0)
+
+
+def ssim(image_true, image_test, *, mask=None) -> float:
+    """Mean SSIM of the scored images (gaussian window sigma 1.5, population covariance, data_range 1).
+
+    Parameters
+    ----------
+    image_true, image_test : array_like, float [H, W, 3]
+        Linear RGB, reference and test; at least 11 x 11 pixels.
+    mask : bool [H, W], optional
+        Average the SSIM map over the mask eroded by ``SSIM_BORDER`` (5) pixels.
+
+    Returns
+    -------
+    float
+        In [-1, 1]; 1 for identical images, NaN when the eroded mask is empty. Without a mask it
+        equals ``skimage.metrics.structural_similarity`` of the scored images.
+    """
+    image_true, image_test, mask = _check_pair(image_true, image_test, mask)
+    full = ssim_map(image_true, image_test)
+    region = _ssim_region(mask, full.shape[:2])
+    if not region.any():
+        return math.nan
+    return float(full[region].mean(dtype=np.float64))
+
+
+# ---------------------------------------------------------------------------- FLIP
+
+def flip_map(image_true, image_test) -> np.ndarray:
+    """FLIP's per-pixel error, float32 [H, W] in [0, 1], of the scored images (LDR-FLIP, 67 ppd)."""
+    image_true, image_test, _ = _check_pair(image_true, image_test, None)
+    # validated, finite, contiguous float32 in [0, 1]: nothing that reaches FLIP's sys.exit
+    error, _, _ = flip_evaluator.evaluate(to_display(image_true), to_display(image_test), "LDR",
+                                          applyMagma=False)
+    return np.asarray(error, np.float32).reshape(image_true.shape[:2])
+
+
+def flip(image_true, image_test, *, mask=None) -> float:
+    """Mean FLIP error (LDR) of the scored images: 0 identical, 1 maximal.
+
+    Parameters
+    ----------
+    image_true, image_test : array_like, float [H, W, 3]
+        Linear RGB, reference and test.
+    mask : bool [H, W], optional
+        Average FLIP's error map over these pixels only.
+    """
+    image_true, image_test, mask = _check_pair(image_true, image_test, mask)
+    error = flip_map(image_true, image_test)
+    if mask is not None:
+        if not mask.any():
+            return math.nan
+        error = error[mask]
+    return float(error.mean(dtype=np.float64))
+
+
+# ---------------------------------------------------------------------------- relMSE
+
+def relmse(image_true, image_test, *, mask=None) -> float:
+    """Relative MSE on *linear, unclipped* values: mean of ``(test - true)^2 / (true^2 + 0.01)``.
+
+    Parameters
+    ----------
+    image_true, image_test : array_like, float [H, W, 3]
+        Linear RGB, reference and test.
+    mask : bool [H, W], optional
+        Average over these pixels only (all three channels).
+
+    Notes
+    -----
+    ``RELMSE_EPS = 0.01`` keeps dark pixels from dominating (Rousselle et al. 2011). 0 for
+    identical images; NaN for an empty mask.
+    """
+    image_true, image_test, mask = _check_pair(image_true, image_test, mask)
+    true = image_true.astype(np.float64)
+    relative = (image_test - true) ** 2 / (true ** 2 + RELMSE_EPS)
+    if mask is not None:
+        if not mask.any():
+            return math.nan
+        relative = relative[mask]
+    return float(relative.mean())
+
+
+# ---------------------------------------------------------------------------- all of them
+
+def score(image_true, image_test, *, mask) -> dict[str, float]:
+    """Every metric, whole image and masked.
+
+    Parameters
+    ----------
+    image_true, image_test : array_like, float [H, W, 3]
+        Linear RGB, reference and test.
+    mask : bool [H, W] or None
+        The object mask; None gives NaN for the masked values.
+
+    Returns
+    -------
+    dict
+        ``{"psnr", "ssim", "flip", "relmse", "psnr_masked", "ssim_masked", "flip_masked",
+        "relmse_masked"}``, floats. FLIP and SSIM maps are computed once each.
+    """
+    image_true, image_test, mask = _check_pair(image_true, image_test, mask)
+    full_ssim = ssim_map(image_true, image_test)
+    error = flip_map(image_true, image_test)
+    squared = (to_display(image_true).astype(np.float64) - to_display(image_test)) ** 2
+    true = image_true.astype(np.float64)
+    relative = (image_test - true) ** 2 / (true ** 2 + RELMSE_EPS)
+
+    def _psnr(values):
+        mse = float(values.mean())
+        return math.inf if mse == 0.0 else 10.0 * math.log10(1.0 / mse)
+
+    def _mean(values):
+        return float(values.mean(dtype=np.float64)) if values.size else math.nan
+
+    shape = image_true.shape[:2]
+    scores = {"psnr": _psnr(squared), "ssim": _mean(full_ssim[_ssim_region(None, shape)]),
+              "flip": _mean(error), "relmse": _mean(relative)}
+    if mask is None or not mask.any():
+        scores.update({f"{name}_masked": math.nan for name in METRIC_NAMES})
+        return scores
+    region = _ssim_region(mask, shape)
+    scores.update({"psnr_masked": _psnr(squared[mask]), "ssim_masked": _mean(full_ssim[region]),
+                   "flip_masked": _mean(error[mask]), "relmse_masked": _mean(relative[mask])})
+    return scores
