@@ -22,8 +22,19 @@ _USER_ERRORS = (SceneError, ImageError, BackendUnavailable, InputError)
 REPO_SCENES = Path("scenes")
 
 
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (and main returns 2) instead of usage text and exit."""
+
+    def error(self, message):
+        raise _UsageError(f"{self.prog}: {message} (see --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="envmap-compare",
+    parser = _Parser(prog="envmap-compare",
                                      description="How far is environment mapping from ray tracing?")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -77,7 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as error:
+        print(error, file=sys.stderr)
+        return 2
     try:
         return _DISPATCH[args.command](args)
     except _USER_ERRORS as error:
