@@ -1,0 +1,74 @@
+"""Error maps: colours, sizes, colour bars, atomic writes, bad input."""
+
+import os
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+from matplotlib import colormaps
+
+from compare import errormaps
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(7)
+
+
+def test01_abs_difference_is_on_scored_images(rng):
+    true = np.zeros((4, 5, 3), np.float32)
+    test = np.full((4, 5, 3), 4.0, np.float32)          # clips to 1, sRGB 1
+    assert np.allclose(errormaps.abs_difference(true, test), 1.0)
+    test[..., 0] = 0.0                                   # one channel of three matches
+    assert np.allclose(errormaps.abs_difference(true, test), 2 / 3)
+    with pytest.raises(ValueError, match="shape mismatch"):
+        errormaps.abs_difference(true, test[:, :-1])
+
+
+def test02_false_colour_uses_the_kind_colour_map():
+    values = np.array([[0.0, 0.5, 1.0, 2.0]])
+    rgb = errormaps.false_colour(values, kind="flip")
+    assert rgb.shape == (1, 4, 3) and rgb.dtype == np.uint8
+    magma = colormaps["magma"]
+    assert np.array_equal(rgb[0, 0], magma(0.0, bytes=True)[:3])
+    assert np.array_equal(rgb[0, 2], magma(1.0, bytes=True)[:3])
+    assert np.array_equal(rgb[0, 3], rgb[0, 2])          # clipped above vmax
+    scaled = errormaps.false_colour(values, kind="absdiff", vmax=0.5)
+    assert np.array_equal(scaled[0, 1], colormaps["viridis"](1.0, bytes=True)[:3])
+
+
+def test03_bad_maps_raise():
+    with pytest.raises(ValueError, match="unknown error-map kind"):
+        errormaps.false_colour(np.zeros((2, 2)), kind="Flip")
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        errormaps.false_colour(np.full((2, 2), np.nan), kind="flip")
+    with pytest.raises(ValueError, match=r"shape \[H, W\]"):
+        errormaps.false_colour(np.zeros((2, 2, 3)), kind="flip")
+    with pytest.raises(ValueError, match="vmax"):
+        errormaps.false_colour(np.zeros((2, 2)), kind="absdiff", vmax=0.0)
+
+
+def test04_written_files(tmp_path, rng):
+    values = rng.random((24, 40))
+    errormaps.write_map(tmp_path / "map.png", values, kind="flip")
+    image = iio.imread(tmp_path / "map.png")
+    assert image.shape == (24, 40, 3)                    # pixel-aligned with the render
+    assert np.array_equal(image, errormaps.false_colour(values, kind="flip"))
+    errormaps.write_colorbar(tmp_path / "bar.png", kind="absdiff", vmax=0.25)
+    errormaps.write_figure(tmp_path / "figure.png", values, kind="flip", title="per_pixel_eye")
+    errormaps.write_figure(tmp_path / "figure.svg", values, kind="absdiff", vmax=0.3)
+    bar, figure = iio.imread(tmp_path / "bar.png"), iio.imread(tmp_path / "figure.png")
+    assert bar.shape[1] > 3 * bar.shape[0] and bar.std() > 0
+    assert figure.shape[1] > figure.shape[0] and figure.std() > 0
+    assert (tmp_path / "figure.svg").read_text().lstrip().startswith("<?xml")
+    assert sorted(os.listdir(tmp_path)) == ["bar.png", "figure.png", "figure.svg", "map.png"]
+
+
+def test05_atomic_write_leaves_nothing_on_failure(tmp_path):
+    def failing(temporary):
+        with open(temporary, "w") as file:
+            file.write("half")
+        raise OSError("disk full")
+    with pytest.raises(OSError, match="disk full"):
+        errormaps.write_atomic(tmp_path / "x.png", failing)
+    assert os.listdir(tmp_path) == []
