@@ -1,0 +1,733 @@
+"""Regression check: a committed accuracy baseline per scene x method, and a check against it.
+
+The baseline (``reports/thresholds.toml``, written by ``envmap-compare check --update``) holds, for
+every case (scene x method, x Fresnel mode where the scene has glass), a warn and a fail level for
+each metric, and the settings the values were measured at. The check renders every case at those
+settings, scores it against the ray-traced reference and compares.
+
+Metrics and levels
+------------------
+The metrics are those of :mod:`compare.metrics` inside the object mask: ``psnr_masked`` and
+``ssim_masked`` (higher is better: a value *below* a level trips it) and ``flip_masked`` (lower is
+better: a value *above* a level trips it). A value equal to a level passes; NaN fails.
+
+Calibration
+-----------
+The cube-map methods are deterministic: a repeat render is bit-identical (the calibration renders
+each case twice and records the largest difference, 0.0), so the noise of a score is the noise of
+its *reference*. The deterministic reference integrator has no seed; its own variation is measured
+by rendering it on other sub-pixel grids (``ss`` of the base reference and the grids of
+``CALIBRATION_GRIDS`` around it) and scoring each method against each. From those samples
+(mean ``m``, sample standard deviation ``s``, largest deviation from the mean ``d``)::
+
+    warn margin = max(WARN_SIGMAS * s, d, WARN_FLOOR)        # 2 sigma, at least 0.5 dB / 0.005
+    fail margin = max(FAIL_SIGMAS * s, d, FAIL_FLOOR)        # 3 sigma, at least 1.0 dB / 0.01
+    PSNR, SSIM:  warn = m - warn margin,  fail = m - fail margin
+    FLIP:        warn = m + warn margin,  fail = m + fail margin
+
+and the levels are rounded outwards (looser) to the precision written. A margin is never smaller
+than the spread actually measured, so the baseline passes at the settings it was measured at.
+
+Thresholds file
+---------------
+TOML, ``schema = 1``: ``[settings]`` (what was measured: resolution, method ``ss``, reference
+integrator and ``ss``, variant, versions), ``[calibration]`` (how the margins were set, and the
+noise figures), and one ``[[case]]`` per scene x method with a table per metric::
+
+    [[case]]
+    scene = "glass_sphere"
+    method = "per_pixel_eye"
+    fresnel = "exact"
+    psnr_masked = { warn = 27.41, fail = 26.91, mean = 27.91, sigma = 0.012 }
+
+The loader is strict: a TOML syntax error, an unknown key, a wrong type, a missing level, a warn
+level on the wrong side of its fail level or a duplicate case raises
+:class:`~compare.errors.InputError` whose one-line message names the file and the key path.
+
+Entries that do not match what is run are *warnings*, not errors: a case rendered without an
+entry gives ``no threshold for <case>``, an entry for a scene, method or mode that no longer
+exists gives ``<case> no longer exists``. Running at other settings than the file's is an error
+(the values would not be comparable); other versions of the libraries are a note.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Mapping
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = [
+    "SCHEMA", "METRICS", "DIRECTIONS", "WARN_SIGMAS", "FAIL_SIGMAS", "WARN_FLOOR", "FAIL_FLOOR",
+    "DECIMALS", "OK", "WARN", "FAIL", "NOTE", "EXIT_CODES",
+    "CaseKey", "Limit", "Entry", "Settings", "Calibration", "Thresholds", "Row", "Problem", "CheckResult",
+    "parse_thresholds", "load_thresholds", "dump_thresholds", "write_thresholds",
+    "limit_from_samples", "thresholds_from_samples", "compare", "format_table", "result_to_json",
+]
+
+SCHEMA = 1
+METRICS = ("psnr_masked", "ssim_masked", "flip_masked")     # the metrics the baseline holds
+# every metric an entry may name -> "min" (higher is better) or "max" (lower is better)
+DIRECTIONS = {"psnr": "min", "ssim": "min", "flip": "max", "relmse": "max",
+              "psnr_masked": "min", "ssim_masked": "min", "flip_masked": "max", "relmse_masked": "max"}
+WARN_SIGMAS = 2.0
+FAIL_SIGMAS = 3.0
+WARN_FLOOR = {"psnr": 0.5, "ssim": 0.005, "flip": 0.005, "relmse": 0.005}   # smallest margins
+FAIL_FLOOR = {"psnr": 1.0, "ssim": 0.01, "flip": 0.01, "relmse": 0.01}
+DECIMALS = {"psnr": 2, "ssim": 4, "flip": 4, "relmse": 4}                  # levels are rounded to these
+PSNR_CAP = 100.0          # dB: an identical pair (inf dB) calibrates as this
+
+OK, WARN, FAIL, NOTE = "ok", "warn", "fail", "note"
+EXIT_CODES = {OK: 0, WARN: 1, FAIL: 2}                     # OpenImageIO idiff's
+
+
+def _family(metric: str) -> str:
+    return metric.removesuffix("_masked")
+
+
+# ---------------------------------------------------------------------------- the model
+
+@dataclass(frozen=True, order=True)
+class CaseKey:
+    """One rendered case: a scene (file stem), a method of ``envmap_core.render.METHODS``, and the
+    Fresnel mode for scenes where it matters (None elsewhere)."""
+    scene: str
+    method: str
+    fresnel: str | None = None
+
+    @property
+    def id(self) -> str:
+        """``scene/method`` or ``scene/method/fresnel``: the name used in tables and messages."""
+        return "/".join(part for part in (self.scene, self.method, self.fresnel) if part is not None)
+
+    @property
+    def slug(self) -> str:
+        """The id as a file-name stem (``scene__method__fresnel``)."""
+        return self.id.replace("/", "__")
+
+
+@dataclass(frozen=True)
+class Limit:
+    """The warn and fail levels of one metric; ``mean`` and ``sigma`` are what they came from."""
+    metric: str
+    warn: float
+    fail: float
+    mean: float | None = None
+    sigma: float | None = None
+
+    @property
+    def direction(self) -> str:
+        """"min" (the levels are minimums) or "max"."""
+        return DIRECTIONS[self.metric]
+
+    def status(self, value: float) -> str:
+        """OK, WARN or FAIL for ``value``; a value equal to a level passes it, NaN fails."""
+        if math.isnan(value):
+            return FAIL
+        worse = (lambda level: value < level) if self.direction == "min" else (lambda level: value > level)
+        return FAIL if worse(self.fail) else WARN if worse(self.warn) else OK
+
+
+@dataclass(frozen=True)
+class Entry:
+    """The limits of one case, by metric name."""
+    key: CaseKey
+    limits: Mapping[str, Limit]
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What a set of values was measured at; two runs compare only when these agree."""
+    resolution: tuple[int, int]          # width, height, px
+    ss: int                              # cube-map methods' sub-pixel grid, ss x ss per pixel
+    integrator: str                      # ground truth: "deterministic" | "path"
+    groundtruth_ss: int                  # ground truth's sub-pixel grid (deterministic) or spp (path)
+    quick: bool = True                   # the CLI's --quick settings
+    variant: str = ""                    # Mitsuba variant of the ground truth
+    versions: Mapping[str, str] = field(default_factory=dict)   # package -> version
+
+    COMPARED = ("resolution", "ss", "integrator", "groundtruth_ss", "quick")
+
+    def mismatches(self, other: "Settings") -> list[str]:
+        """``key: this vs other`` for each compared setting that differs."""
+        return [f"{name} {_show(getattr(self, name))} vs {_show(getattr(other, name))}"
+                for name in self.COMPARED if getattr(self, name) != getattr(other, name)]
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """How the margins were set, and the noise measured (for the record; the check reads the levels)."""
+    groundtruth_ss: tuple[int, ...] = ()     # reference grids scored against (the base one included)
+    method_repeats: int = 0                  # renders per case
+    method_max_abs_diff: float = 0.0         # largest |difference| between repeat renders of a case
+    warn_sigmas: float = WARN_SIGMAS
+    fail_sigmas: float = FAIL_SIGMAS
+    warn_floor: Mapping[str, float] = field(default_factory=lambda: dict(WARN_FLOOR))
+    fail_floor: Mapping[str, float] = field(default_factory=lambda: dict(FAIL_FLOOR))
+    sigma_max: Mapping[str, float] = field(default_factory=dict)     # metric -> largest sigma of any case
+    sigma_median: Mapping[str, float] = field(default_factory=dict)  # metric -> median sigma over cases
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """A thresholds file: settings, calibration and one entry per case."""
+    settings: Settings
+    entries: tuple[Entry, ...]
+    calibration: Calibration = field(default_factory=Calibration)
+    path: Path | None = None
+
+    def entry(self, key: CaseKey) -> Entry | None:
+        return next((e for e in self.entries if e.key == key), None)
+
+
+# ---------------------------------------------------------------------------- loading
+
+class _Located(Exception):
+    pass
+
+
+@dataclass(frozen=True)
+class _Where:
+    file: str
+    key: str = ""
+
+    def __truediv__(self, key) -> "_Where":
+        if isinstance(key, int):
+            return _Where(self.file, f"{self.key}[{key}]")
+        return _Where(self.file, f"{self.key}.{key}" if self.key else key)
+
+    def fail(self, message: str):
+        raise _Located(f"{self.file}: {self.key}: {message}" if self.key else f"{self.file}: {message}")
+
+
+def _show(value) -> str:
+    if isinstance(value, tuple):
+        value = list(value)
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _keys(table: dict, required: Iterable[str], optional: Iterable[str], where: _Where):
+    required, optional = tuple(required), tuple(optional)
+    for key in table:
+        if key not in required + optional:
+            (where / key).fail(f"unknown key (expected one of {', '.join(required + optional)})")
+    for key in required:
+        if key not in table:
+            where.fail(f"missing key '{key}'")
+
+
+def _table(value, where: _Where) -> dict:
+    if not isinstance(value, dict):
+        where.fail(f"expected a table, got {_show(value)}")
+    return value
+
+
+def _number(value, where: _Where, *, finite=True, minimum=None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        where.fail(f"expected a number, got {_show(value)}")
+    value = float(value)
+    if finite and not math.isfinite(value):
+        where.fail(f"must be finite, got {value}")
+    if minimum is not None and value < minimum:
+        where.fail(f"must be >= {minimum:g}, got {value:g}")
+    return value
+
+
+def _integer(value, where: _Where, *, minimum=1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        where.fail(f"expected an integer, got {_show(value)}")
+    if value < minimum:
+        where.fail(f"must be >= {minimum}, got {value}")
+    return value
+
+
+def _string(value, where: _Where) -> str:
+    if not isinstance(value, str) or not value:
+        where.fail(f"expected a non-empty string, got {_show(value)}")
+    return value
+
+
+def _boolean(value, where: _Where) -> bool:
+    if not isinstance(value, bool):
+        where.fail(f"expected true or false, got {_show(value)}")
+    return value
+
+
+def _metric_table(value, where: _Where, *, numbers=True) -> dict[str, float]:
+    table = _table(value, where)
+    for key in table:
+        if _family(key) not in WARN_FLOOR:
+            (where / key).fail(f"unknown metric (expected one of {', '.join(WARN_FLOOR)})")
+    return {key: _number(v, where / key, minimum=0.0) for key, v in table.items()} if numbers else table
+
+
+def parse_thresholds(data: dict, path: str | Path = "thresholds.toml") -> Thresholds:
+    """Build :class:`Thresholds` from parsed TOML ``data``; ``path`` names the file in messages.
+
+    Raises
+    ------
+    InputError
+        One line, ``<file>: <key path>: <what is wrong>``.
+    """
+    path = Path(path)
+    try:
+        return _parse_root(data, _Where(path.name), path)
+    except _Located as error:
+        raise InputError(str(error)) from None
+
+
+def load_thresholds(path: str | Path) -> Thresholds:
+    """Read and validate a thresholds file (see the module docstring); InputError on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such thresholds file (write one with `envmap-compare check --update`)") \
+            from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise InputError(f"{path}: cannot read: {error}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise InputError(f"{path.name}: not valid TOML: {str(error).splitlines()[0]}") from None
+    return parse_thresholds(data, path)
+
+
+def _parse_root(data: dict, where: _Where, path: Path) -> Thresholds:
+    _keys(data, ("schema", "settings", "case"), ("calibration",), where)
+    if data["schema"] != SCHEMA:
+        (where / "schema").fail(f"unsupported schema {_show(data['schema'])} (this version reads {SCHEMA})")
+    settings = _parse_settings(_table(data["settings"], where / "settings"), where / "settings")
+    calibration = (_parse_calibration(_table(data["calibration"], where / "calibration"), where / "calibration")
+                   if "calibration" in data else Calibration())
+    cases = data["case"]
+    if not isinstance(cases, list) or not all(isinstance(c, dict) for c in cases):
+        (where / "case").fail("expected an array of tables [[case]]")
+    entries, seen = [], set()
+    for i, table in enumerate(cases):
+        entry = _parse_case(table, where / "case" / i)
+        if entry.key in seen:
+            (where / "case" / i).fail(f"duplicate case {entry.key.id!r}")
+        seen.add(entry.key)
+        entries.append(entry)
+    return Thresholds(settings, tuple(entries), calibration, path)
+
+
+def _parse_settings(table: dict, where: _Where) -> Settings:
+    _keys(table, ("resolution", "ss", "integrator", "groundtruth_ss"), ("quick", "variant", "versions"), where)
+    resolution = table["resolution"]
+    if not isinstance(resolution, list) or len(resolution) != 2:
+        (where / "resolution").fail(f"expected [width, height], got {_show(resolution)}")
+    resolution = tuple(_integer(v, where / "resolution" / i) for i, v in enumerate(resolution))
+    versions = _table(table.get("versions", {}), where / "versions")
+    return Settings(resolution=resolution, ss=_integer(table["ss"], where / "ss"),
+                    integrator=_string(table["integrator"], where / "integrator"),
+                    groundtruth_ss=_integer(table["groundtruth_ss"], where / "groundtruth_ss"),
+                    quick=_boolean(table.get("quick", True), where / "quick"),
+                    variant=_string(table["variant"], where / "variant") if "variant" in table else "",
+                    versions={k: _string(v, where / "versions" / k) for k, v in versions.items()})
+
+
+def _parse_calibration(table: dict, where: _Where) -> Calibration:
+    names = [f.name for f in dataclasses.fields(Calibration)]
+    _keys(table, (), names, where)
+    values = {}
+    for name, value in table.items():
+        at = where / name
+        if name == "groundtruth_ss":
+            if not isinstance(value, list):
+                at.fail(f"expected a list of integers, got {_show(value)}")
+            values[name] = tuple(_integer(v, at / i) for i, v in enumerate(value))
+        elif name == "method_repeats":
+            values[name] = _integer(value, at, minimum=0)
+        elif name in ("method_max_abs_diff", "warn_sigmas", "fail_sigmas"):
+            values[name] = _number(value, at, minimum=0.0)
+        else:
+            values[name] = _metric_table(value, at)
+    return Calibration(**values)
+
+
+def _parse_case(table: dict, where: _Where) -> Entry:
+    metrics = [key for key in table if key not in ("scene", "method", "fresnel")]
+    for key in metrics:
+        if key not in DIRECTIONS:
+            (where / key).fail(f"unknown key (expected scene, method, fresnel or a metric: {', '.join(METRICS)})")
+    _keys(table, ("scene", "method"), ("fresnel", *metrics), where)
+    if not metrics:
+        where.fail(f"no metric: give at least one of {', '.join(METRICS)}")
+    key = CaseKey(_string(table["scene"], where / "scene"), _string(table["method"], where / "method"),
+                  _string(table["fresnel"], where / "fresnel") if "fresnel" in table else None)
+    return Entry(key, {metric: _parse_limit(metric, table[metric], where / metric) for metric in metrics})
+
+
+def _parse_limit(metric: str, value, where: _Where) -> Limit:
+    table = _table(value, where)
+    _keys(table, ("warn", "fail"), ("mean", "sigma"), where)
+    limit = Limit(metric, _number(table["warn"], where / "warn"), _number(table["fail"], where / "fail"),
+                  _number(table["mean"], where / "mean", finite=False) if "mean" in table else None,
+                  _number(table["sigma"], where / "sigma", minimum=0.0) if "sigma" in table else None)
+    if limit.direction == "min" and limit.warn < limit.fail:
+        (where / "warn").fail(f"a minimum's warn level must be >= its fail level, got {limit.warn:g} < {limit.fail:g}")
+    if limit.direction == "max" and limit.warn > limit.fail:
+        (where / "warn").fail(f"a maximum's warn level must be <= its fail level, got {limit.warn:g} > {limit.fail:g}")
+    return limit
+
+
+# ---------------------------------------------------------------------------- writing
+
+_HEADER = """\
+# Accuracy baseline of the cube-map methods against the ray-traced reference.
+# Written by `envmap-compare check --update` (see reports/README.md); `envmap-compare check` compares
+# a run at [settings] against it: below a minimum's (above a maximum's) warn level -> exit 1, fail
+# level -> exit 2. Metrics inside the object mask: psnr_masked (dB) and ssim_masked are minimums,
+# flip_masked a maximum. mean and sigma: the calibration samples each pair of levels came from.
+"""
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def _toml_key(key: str) -> str:
+    return key if key.replace("_", "").replace("-", "").isalnum() else _toml(key)
+
+
+def dump_thresholds(thresholds: Thresholds) -> str:
+    """The thresholds as TOML text; :func:`parse_thresholds` of it gives back equal thresholds."""
+    s, c = thresholds.settings, thresholds.calibration
+    lines = [_HEADER, f"schema = {SCHEMA}", "",
+             "[settings]   # what the values were measured at; a check at other settings is refused",
+             f"quick = {_toml(s.quick)}",
+             f"resolution = {_toml(list(s.resolution))}   # width, height",
+             f"ss = {s.ss}   # cube-map methods: ss x ss sub-pixels",
+             f"integrator = {_toml(s.integrator)}   # ground truth",
+             f"groundtruth_ss = {s.groundtruth_ss}   # ground truth's sub-pixel grid (deterministic) or spp (path)"]
+    if s.variant:
+        lines.append(f"variant = {_toml(s.variant)}")
+    if s.versions:
+        lines.append(f"versions = {_toml(dict(s.versions))}")
+    lines += ["", "[calibration]   # how the margins were set (see compare/check.py) and the noise measured",
+              f"groundtruth_ss = {_toml(list(c.groundtruth_ss))}   # reference grids each case was scored against",
+              f"method_repeats = {c.method_repeats}   # renders of each case by the cube-map method",
+              f"method_max_abs_diff = {_toml(float(c.method_max_abs_diff))}   # between those renders: deterministic",
+              f"warn_sigmas = {_toml(float(c.warn_sigmas))}",
+              f"fail_sigmas = {_toml(float(c.fail_sigmas))}",
+              f"warn_floor = {_toml({k: float(v) for k, v in c.warn_floor.items()})}   # smallest margins",
+              f"fail_floor = {_toml({k: float(v) for k, v in c.fail_floor.items()})}"]
+    if c.sigma_median:
+        lines.append(f"sigma_median = {_toml({k: float(v) for k, v in c.sigma_median.items()})}"
+                     "   # over the cases")
+    if c.sigma_max:
+        lines.append(f"sigma_max = {_toml({k: float(v) for k, v in c.sigma_max.items()})}")
+    for entry in sorted(thresholds.entries, key=lambda e: (e.key.scene, e.key.method, e.key.fresnel or "")):
+        lines += ["", "[[case]]", f"scene = {_toml(entry.key.scene)}", f"method = {_toml(entry.key.method)}"]
+        if entry.key.fresnel is not None:
+            lines.append(f"fresnel = {_toml(entry.key.fresnel)}")
+        for metric, limit in entry.limits.items():
+            fields = {"warn": float(limit.warn), "fail": float(limit.fail)}
+            if limit.mean is not None:
+                fields["mean"] = float(limit.mean)
+            if limit.sigma is not None:
+                fields["sigma"] = float(limit.sigma)
+            lines.append(f"{metric} = {_toml(fields)}")
+    return "\n".join(lines) + "\n"
+
+
+def write_thresholds(thresholds: Thresholds, path: str | Path) -> None:
+    """Write :func:`dump_thresholds` to ``path`` atomically: a temporary file beside it, then a rename."""
+    path = Path(path)
+    text = dump_thresholds(thresholds)
+    parse_thresholds(tomllib.loads(text), path)          # never write a file the loader would refuse
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        temporary.write_text(text, encoding="utf-8")
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+# ---------------------------------------------------------------------------- calibration
+
+def _round_outwards(value: float, decimals: int, *, down: bool) -> float:
+    scale = 10.0 ** decimals
+    # round(..., 6) first: 19.5 * 100 must floor to 1950, not to 1949 through a representation error
+    return (math.floor if down else math.ceil)(round(value * scale, 6)) / scale
+
+
+def limit_from_samples(metric: str, samples: Iterable[float], *, warn_sigmas: float = WARN_SIGMAS,
+                       fail_sigmas: float = FAIL_SIGMAS, warn_floor: Mapping[str, float] = WARN_FLOOR,
+                       fail_floor: Mapping[str, float] = FAIL_FLOOR) -> Limit:
+    """The levels of ``metric`` from its calibration ``samples`` (one value per reference render).
+
+    Parameters
+    ----------
+    metric : str
+        A key of :data:`DIRECTIONS`, e.g. ``"psnr_masked"``.
+    samples : iterable of float
+        At least one value; PSNR values above ``PSNR_CAP`` (identical images) count as the cap.
+
+    Returns
+    -------
+    Limit
+        ``mean -/+ max(k sigma, largest deviation, floor)`` (see the module docstring), rounded
+        outwards to ``DECIMALS``; ``sigma`` is the sample standard deviation (0 for one sample).
+
+    Raises
+    ------
+    ValueError
+        No samples, an unknown metric, or a NaN sample (an empty mask: nothing to calibrate).
+    """
+    if metric not in DIRECTIONS:
+        raise ValueError(f"unknown metric {metric!r}")
+    family = _family(metric)
+    values = np.asarray(list(samples), np.float64)
+    if values.size == 0:
+        raise ValueError(f"{metric}: no samples")
+    if np.isnan(values).any():
+        raise ValueError(f"{metric}: NaN sample (empty mask?)")
+    if family == "psnr":
+        values = np.minimum(values, PSNR_CAP)
+    mean = float(values.mean())
+    sigma = float(values.std(ddof=1)) if values.size > 1 and np.ptp(values) > 0 else 0.0
+    spread = float(np.abs(values - mean).max())
+    warn_margin = max(warn_sigmas * sigma, spread, warn_floor[family])
+    fail_margin = max(fail_sigmas * sigma, spread, fail_floor[family], warn_margin)
+    sign = -1.0 if DIRECTIONS[metric] == "min" else 1.0
+    down = sign < 0
+    decimals = DECIMALS[family]
+    return Limit(metric, warn=_round_outwards(mean + sign * warn_margin, decimals, down=down),
+                 fail=_round_outwards(mean + sign * fail_margin, decimals, down=down),
+                 mean=float(f"{mean:.6g}"), sigma=float(f"{sigma:.3g}"))
+
+
+def thresholds_from_samples(samples: Mapping[CaseKey, Mapping[str, Iterable[float]]], settings: Settings, *,
+                            groundtruth_ss: Iterable[int] = (), method_repeats: int = 0,
+                            method_max_abs_diff: float = 0.0, metrics: Iterable[str] = METRICS) -> Thresholds:
+    """Thresholds for every case of ``samples`` (case -> metric -> calibration values)."""
+    metrics = tuple(metrics)
+    entries = tuple(Entry(key, {m: limit_from_samples(m, samples[key][m]) for m in metrics})
+                    for key in sorted(samples))
+    sigmas = {m: [e.limits[m].sigma for e in entries] for m in metrics}
+    calibration = Calibration(
+        groundtruth_ss=tuple(groundtruth_ss), method_repeats=method_repeats,
+        method_max_abs_diff=float(method_max_abs_diff),
+        sigma_max={m: float(f"{max(v):.3g}") for m, v in sigmas.items() if v},
+        sigma_median={m: float(f"{float(np.median(v)):.3g}") for m, v in sigmas.items() if v})
+    return Thresholds(settings, entries, calibration)
+
+
+# ---------------------------------------------------------------------------- comparison
+
+@dataclass(frozen=True)
+class Row:
+    """One line of the result table: a case's metric, its value and levels (None without an entry)."""
+    key: CaseKey
+    metric: str
+    value: float
+    warn: float | None
+    fail: float | None
+    status: str                  # OK, WARN, FAIL, or "-" without a threshold
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A failure, warning or note, one line; ``image`` is the diff image written for a failure."""
+    level: str                   # FAIL, WARN or NOTE
+    message: str
+    key: CaseKey | None = None
+    metric: str | None = None
+    image: str | None = None
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """What :func:`compare` found: the table's rows and the problems, worst first."""
+    rows: tuple[Row, ...]
+    problems: tuple[Problem, ...]
+    settings: Settings | None = None
+    thresholds_path: Path | None = None
+
+    @property
+    def status(self) -> str:
+        levels = {p.level for p in self.problems}
+        return FAIL if FAIL in levels else WARN if WARN in levels else OK
+
+    @property
+    def exit_code(self) -> int:
+        """0 all pass, 1 warnings only, 2 any failure (idiff's codes)."""
+        return EXIT_CODES[self.status]
+
+    def failed_cases(self) -> list[CaseKey]:
+        return sorted({p.key for p in self.problems if p.level == FAIL and p.key is not None})
+
+
+def _format_value(metric: str, value: float | None) -> str:
+    if value is None:
+        return "-"
+    if math.isnan(value) or math.isinf(value):
+        return str(value)
+    return f"{value:.{DECIMALS[_family(metric)]}f}"
+
+
+def _unit(metric: str) -> str:
+    return " dB" if _family(metric) == "psnr" else ""
+
+
+def compare(measured: Mapping[CaseKey, Mapping[str, float]], thresholds: Thresholds, *,
+            settings: Settings | None = None) -> CheckResult:
+    """Compare measured scores with the thresholds; pure (renders nothing, writes nothing).
+
+    Parameters
+    ----------
+    measured : mapping
+        Case -> metric name -> value, for every case that was run (metrics beyond an entry's
+        limits are ignored).
+    thresholds : Thresholds
+        The baseline.
+    settings : Settings, optional
+        What ``measured`` was run at; differing library versions or variant become notes.
+
+    Returns
+    -------
+    CheckResult
+        A row per case and metric of its entry (of :data:`METRICS` for a case without one); a
+        FAIL or WARN problem per level tripped, a WARN ``no threshold for <case>`` per case
+        without an entry and ``<case> no longer exists`` per entry not run, and notes.
+    """
+    rows, problems = [], []
+    for key in sorted(measured):
+        values = measured[key]
+        entry = thresholds.entry(key)
+        if entry is None:
+            problems.append(Problem(WARN, f"no threshold for {key.id} (add it with `envmap-compare check "
+                                          f"--update`)", key))
+            rows += [Row(key, m, float(values[m]), None, None, "-") for m in METRICS if m in values]
+            continue
+        for metric, limit in entry.limits.items():
+            if metric not in values:
+                problems.append(Problem(WARN, f"{key.id}: {metric} was not measured", key, metric))
+                continue
+            value = float(values[metric])
+            status = limit.status(value)
+            rows.append(Row(key, metric, value, limit.warn, limit.fail, status))
+            if status != OK:
+                level = limit.fail if status == FAIL else limit.warn
+                side = "below" if limit.direction == "min" else "above"
+                other = f"warn {_format_value(metric, limit.warn)}" if status == FAIL else \
+                    f"fail {_format_value(metric, limit.fail)}"
+                problems.append(Problem(status, f"{key.id}: {metric} {_format_value(metric, value)}{_unit(metric)}"
+                                                f" {side} the {status} level {_format_value(metric, level)}"
+                                                f"{_unit(metric)} ({other})", key, metric))
+    for entry in thresholds.entries:
+        if entry.key not in measured:
+            problems.append(Problem(WARN, f"{entry.key.id} no longer exists (a stale entry: remove it, or "
+                                          f"rewrite the file with `envmap-compare check --update`)", entry.key))
+    if settings is not None:
+        problems += _version_notes(thresholds.settings, settings)
+    order = {FAIL: 0, WARN: 1, NOTE: 2}
+    problems.sort(key=lambda p: order[p.level])
+    return CheckResult(tuple(rows), tuple(problems), settings, thresholds.path)
+
+
+def _version_notes(baseline: Settings, run: Settings) -> list[Problem]:
+    notes = []
+    if baseline.variant and run.variant and baseline.variant != run.variant:
+        notes.append(Problem(NOTE, f"variant {run.variant}, the baseline was measured with {baseline.variant}"))
+    for name, version in sorted(run.versions.items()):
+        then = baseline.versions.get(name)
+        if then is not None and then != version:
+            notes.append(Problem(NOTE, f"{name} {version}, the baseline was measured with {then}"))
+    return notes
+
+
+# ---------------------------------------------------------------------------- output
+
+def format_table(result: CheckResult) -> str:
+    """The result as a plain-text table (value / warn / fail / status per case and metric), then one
+    line per problem, then the verdict."""
+    header = ("scene", "method", "fresnel", "metric", "value", "warn", "fail", "status")
+    body = [(r.key.scene, r.key.method, r.key.fresnel or "-", r.metric, _format_value(r.metric, r.value),
+             _format_value(r.metric, r.warn), _format_value(r.metric, r.fail),
+             r.status.upper() if r.status in (WARN, FAIL) else r.status) for r in result.rows]
+    widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
+    numeric = {4, 5, 6}
+
+    def line(cells):
+        return "  ".join(c.rjust(w) if i in numeric else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+
+    lines = [line(header), line(["-" * w for w in widths]), *map(line, body), ""]
+    for problem in result.problems:
+        text = f"{problem.level.upper()}: {problem.message}"
+        lines.append(text + (f"; diff: {problem.image}" if problem.image else ""))
+    counts = {level: sum(p.level == level for p in result.problems) for level in (FAIL, WARN)}
+    verdict = {OK: "ok", WARN: "warnings", FAIL: "FAILED"}[result.status]
+    lines.append(f"check {verdict}: {len(result.rows)} values, {counts[FAIL]} failures, {counts[WARN]} warnings"
+                 f" (exit {result.exit_code})")
+    return "\n".join(lines) + "\n"
+
+
+def _json_number(value):
+    if value is None or math.isfinite(value):
+        return value
+    return str(value)                     # "nan", "inf": JSON has no such numbers
+
+
+def result_to_json(result: CheckResult) -> dict:
+    """The result as plain JSON-ready data: status, exit code, settings, rows, problems."""
+    settings = None
+    if result.settings is not None:
+        settings = {name: (list(v) if isinstance(v, tuple) else dict(v) if isinstance(v, Mapping) else v)
+                    for name, v in dataclasses.asdict(result.settings).items()}
+    return {
+        "status": result.status, "exit_code": result.exit_code,
+        "thresholds": str(result.thresholds_path) if result.thresholds_path else None,
+        "settings": settings,
+        "rows": [{"case": r.key.id, "scene": r.key.scene, "method": r.key.method, "fresnel": r.key.fresnel,
+                  "metric": r.metric, "value": _json_number(r.value), "warn": r.warn, "fail": r.fail,
+                  "status": r.status} for r in result.rows],
+        "problems": [{"level": p.level, "message": p.message, "case": p.key.id if p.key else None,
+                      "metric": p.metric, "image": p.image} for p in result.problems],
+    }
+
+
+# ---------------------------------------------------------------------------- the run
+
+def progress_bar():
+    """A progress callback for the CLI (None: the run reports nothing)."""
+    return None
+
+
+def run_check(thresholds: Thresholds, *, quick: bool, out_dir, progress=None) -> CheckResult:
+    """Render and score every case at ``thresholds``' settings, compare, write diff images of failures."""
+    raise InputError("check: rendering is not available yet")
+
+
+def calibrate(*, quick: bool, out_dir, progress=None) -> Thresholds:
+    """Measure every case on several reference grids and derive thresholds from the spread."""
+    raise InputError("check --update: rendering is not available yet")

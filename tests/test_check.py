@@ -1,0 +1,231 @@
+"""The regression check itself: thresholds model, loader, writer, calibration, comparison, exit codes.
+
+Synthetic metric values first (no rendering); then the real check on one shipped scene at a tiny
+resolution, degraded on purpose.
+"""
+
+import json
+import math
+import tomllib
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from compare import check
+from compare.check import FAIL, OK, WARN, CaseKey, Limit, Settings
+from compare.errors import InputError
+
+SETTINGS = Settings(resolution=(32, 24), ss=1, integrator="deterministic", groundtruth_ss=3, quick=True,
+                    variant="llvm_ad_rgb", versions={"mitsuba": "3.9.1"})
+GLASS = CaseKey("glass_sphere", "per_pixel_eye", "exact")
+MIRROR = CaseKey("flat_mirror", "constant_eye")
+
+
+def _samples(rng, mean, sigma, n=4):
+    return list(rng.normal(mean, sigma, n))
+
+
+def _thresholds(rng):
+    samples = {GLASS: {"psnr_masked": _samples(rng, 30.0, 0.3), "ssim_masked": _samples(rng, 0.9, 0.001),
+                       "flip_masked": _samples(rng, 0.1, 0.001)},
+               MIRROR: {"psnr_masked": [20.0] * 3, "ssim_masked": [0.5] * 3, "flip_masked": [0.3] * 3}}
+    return check.thresholds_from_samples(samples, SETTINGS, groundtruth_ss=(3, 4, 5, 6), method_repeats=2)
+
+
+def _write(tmp_path, text, name="thresholds.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+# ---------------------------------------------------------------------------- calibration
+
+def test01_levels_are_mean_minus_two_and_three_sigma():
+    # sigma 1 dB, well above the floor: warn = mean - 2 sigma, fail = mean - 3 sigma (spread < 2 sigma)
+    samples = [29.0, 30.0, 31.0, 30.0, 30.0]
+    sigma = float(np.std(samples, ddof=1))
+    limit = check.limit_from_samples("psnr_masked", samples)
+    assert limit.mean == 30.0 and limit.sigma == pytest.approx(sigma, rel=1e-3)
+    assert limit.warn == math.floor((30.0 - 2 * sigma) * 100) / 100
+    assert limit.fail == math.floor((30.0 - 3 * sigma) * 100) / 100
+    # FLIP is a maximum: the levels lie above the mean
+    flip = check.limit_from_samples("flip_masked", [0.2, 0.3, 0.25, 0.25])
+    assert flip.fail > flip.warn > 0.25
+
+
+def test02_floor_when_the_noise_is_zero():
+    # deterministic methods against one reference: sigma 0, the floors set the margins
+    for metric, value in (("psnr_masked", 25.0), ("ssim_masked", 0.8), ("flip_masked", 0.1)):
+        limit = check.limit_from_samples(metric, [value] * 3)
+        family = metric.removesuffix("_masked")
+        sign = -1 if metric != "flip_masked" else 1
+        assert limit.sigma == 0.0
+        assert limit.warn == pytest.approx(value + sign * check.WARN_FLOOR[family])
+        assert limit.fail == pytest.approx(value + sign * check.FAIL_FLOOR[family])
+
+
+@given(st.lists(st.floats(10.0, 60.0), min_size=1, max_size=8))
+def test03_levels_are_never_tighter_than_the_samples(samples):
+    # every calibration sample passes its own warn level: the margin covers the measured spread
+    limit = check.limit_from_samples("psnr_masked", samples)
+    assert all(limit.status(v) == OK for v in samples)
+    assert limit.fail <= limit.warn
+    flip = check.limit_from_samples("flip_masked", [v / 100 for v in samples])
+    assert all(flip.status(v / 100) == OK for v in samples)
+
+
+def test04_bad_samples_raise():
+    with pytest.raises(ValueError, match="no samples"):
+        check.limit_from_samples("psnr_masked", [])
+    with pytest.raises(ValueError, match="NaN"):
+        check.limit_from_samples("ssim_masked", [0.9, math.nan])
+    # identical images (inf dB) calibrate at the cap, not at inf
+    assert check.limit_from_samples("psnr_masked", [math.inf]).warn == check.PSNR_CAP - 0.5
+
+
+# ---------------------------------------------------------------------------- writer and loader
+
+def test05_written_file_reads_back_equal(tmp_path, rng):
+    thresholds = _thresholds(rng)
+    path = tmp_path / "reports" / "thresholds.toml"
+    check.write_thresholds(thresholds, path)
+    loaded = check.load_thresholds(path)
+    assert loaded.settings == thresholds.settings
+    assert loaded.calibration == thresholds.calibration
+    assert sorted(loaded.entries, key=lambda e: e.key) == sorted(thresholds.entries, key=lambda e: e.key)
+    assert [p.name for p in path.parent.iterdir()] == ["thresholds.toml"]    # no temporary file left
+
+
+def test06_write_is_atomic(tmp_path, rng, monkeypatch):
+    # a write that fails half-way leaves the old file as it was, and no temporary file
+    path = _write(tmp_path, "old\n")
+
+    def broken(self, text, **kwargs):
+        with open(self, "w") as file:
+            file.write(text[:10])
+        raise OSError("disk full")
+
+    monkeypatch.setattr(check.Path, "write_text", broken)
+    with pytest.raises(OSError, match="disk full"):
+        check.write_thresholds(_thresholds(rng), path)
+    assert path.read_text() == "old\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["thresholds.toml"]
+
+
+_MALFORMED = [
+    # (edit of a valid file, the key path the one-line message must name)
+    (lambda t: t.replace("schema = 1", "schema = 2"), "schema"),
+    (lambda t: t.replace("schema = 1\n", ""), "missing key 'schema'"),
+    (lambda t: t.replace('integrator = "deterministic"', "integrator = 3"), "settings.integrator"),
+    (lambda t: t.replace("resolution = [32, 24]", "resolution = [32]"), "settings.resolution"),
+    (lambda t: t.replace("psnr_masked = { warn", "psnr_masked = { wran"), "case[0].psnr_masked.wran"),
+    (lambda t: t.replace('method = "constant_eye"', 'method = "constant_eye"\ncolour = 1'), "case[0].colour"),
+    (lambda t: t.replace('scene = "flat_mirror"\n', ""), "case[0]: missing key 'scene'"),
+    (lambda t: t.replace("psnr_masked = { warn = 19.5", 'psnr_masked = { warn = "x"'),
+     "case[0].psnr_masked.warn"),
+    (lambda t: t.replace("psnr_masked = { warn = 19.5", "psnr_masked = { warn = 17.0"),
+     "case[0].psnr_masked.warn: a minimum's warn level must be >= its fail level"),
+    (lambda t: t + '\n[[case]]\nscene = "flat_mirror"\nmethod = "constant_eye"\n'
+                   'psnr_masked = { warn = 1.0, fail = 0.0 }\n', "case[2]: duplicate case 'flat_mirror/constant_eye'"),
+    (lambda t: t.replace("[settings]", "[settings"), "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("edit, where", _MALFORMED)
+def test07_malformed_file_is_one_line_naming_file_and_key(tmp_path, rng, edit, where):
+    good = check.dump_thresholds(_thresholds(rng))
+    assert "psnr_masked = { warn = 19.5" in good        # the edits below find what they replace
+    path = _write(tmp_path, edit(good))
+    with pytest.raises(InputError) as error:
+        check.load_thresholds(path)
+    message = str(error.value)
+    assert "\n" not in message
+    assert message.startswith("thresholds.toml: ")
+    assert where in message
+
+
+def test08_missing_file_says_how_to_make_one(tmp_path):
+    with pytest.raises(InputError, match="no such thresholds file.*--update"):
+        check.load_thresholds(tmp_path / "absent.toml")
+
+
+def test09_malformed_file_exits_2_with_one_line(tmp_path, rng, capsys):
+    # through the CLI: nothing is rendered, one line on stderr, exit 2
+    from compare.cli import main
+    good = check.dump_thresholds(_thresholds(rng))
+    path = _write(tmp_path, good.replace("ssim_masked = { warn", "ssim_masked = { warm"))
+    code = main(["check", "--quick", "--thresholds", str(path), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "thresholds.toml: case[0].ssim_masked.warm: unknown key" in err
+
+
+# ---------------------------------------------------------------------------- comparison
+
+def _measured(psnr=25.0, ssim=0.8, flip=0.1):
+    return {"psnr_masked": psnr, "ssim_masked": ssim, "flip_masked": flip}
+
+
+def test10_limit_status_sides():
+    psnr = Limit("psnr_masked", warn=30.0, fail=29.0)
+    assert [psnr.status(v) for v in (31.0, 30.0, 29.5, 29.0, 28.9, math.nan, math.inf)] == \
+        [OK, OK, WARN, WARN, FAIL, FAIL, OK]
+    flip = Limit("flip_masked", warn=0.1, fail=0.2)
+    assert [flip.status(v) for v in (0.05, 0.1, 0.15, 0.2, 0.25, math.nan)] == [OK, OK, WARN, WARN, FAIL, FAIL]
+
+
+def test11_exit_codes_follow_idiff():
+    entry = check.Entry(MIRROR, {"psnr_masked": Limit("psnr_masked", 24.0, 23.0),
+                                 "flip_masked": Limit("flip_masked", 0.12, 0.15)})
+    thresholds = check.Thresholds(SETTINGS, (entry,))
+    assert check.compare({MIRROR: _measured()}, thresholds).exit_code == 0
+    warned = check.compare({MIRROR: _measured(psnr=23.5)}, thresholds)
+    assert warned.exit_code == 1 and warned.status == WARN
+    failed = check.compare({MIRROR: _measured(psnr=23.5, flip=0.2)}, thresholds)
+    assert failed.exit_code == 2 and failed.failed_cases() == [MIRROR]
+    (problem,) = [p for p in failed.problems if p.level == FAIL]
+    # scene, method, metric, value and threshold in one line
+    assert problem.message == "flat_mirror/constant_eye: flip_masked 0.2000 above the fail level 0.1500 (warn 0.1200)"
+
+
+def test12_missing_and_stale_entries_are_warnings(rng):
+    thresholds = _thresholds(rng)
+    result = check.compare({MIRROR: _measured(psnr=20.0, ssim=0.5, flip=0.3),
+                            CaseKey("teapot_mirror", "box_projected"): _measured()}, thresholds)
+    messages = [p.message for p in result.problems]
+    assert result.exit_code == 1
+    assert any(m.startswith("no threshold for teapot_mirror/box_projected") for m in messages)
+    assert any(m.startswith("glass_sphere/per_pixel_eye/exact no longer exists") for m in messages)
+    rows = [r for r in result.rows if r.key.scene == "teapot_mirror"]
+    assert len(rows) == 3 and all(r.status == "-" and r.warn is None for r in rows)
+
+
+def test13_other_versions_are_notes_not_warnings(rng):
+    thresholds = _thresholds(rng)
+    run = Settings(**{**SETTINGS.__dict__, "versions": {"mitsuba": "3.10.0"}})
+    measured = {MIRROR: _measured(psnr=20.0, ssim=0.5, flip=0.3),
+                GLASS: _measured(psnr=30.0, ssim=0.9, flip=0.1)}
+    result = check.compare(measured, thresholds, settings=run)
+    assert result.exit_code == 0
+    assert [p.message for p in result.problems] == ["mitsuba 3.10.0, the baseline was measured with 3.9.1"]
+    assert SETTINGS.mismatches(Settings(**{**SETTINGS.__dict__, "resolution": (64, 64)})) == \
+        ["resolution [32, 24] vs [64, 64]"]
+
+
+def test14_table_and_json(rng):
+    thresholds = _thresholds(rng)
+    result = check.compare({MIRROR: _measured(psnr=18.0, ssim=0.5, flip=0.3),
+                            GLASS: _measured(psnr=30.0, ssim=0.9, flip=0.1)}, thresholds, settings=SETTINGS)
+    table = check.format_table(result)
+    lines = table.splitlines()
+    assert lines[0].split() == ["scene", "method", "fresnel", "metric", "value", "warn", "fail", "status"]
+    mirror_psnr = next(line for line in lines if "flat_mirror" in line and "psnr_masked" in line)
+    assert mirror_psnr.split() == ["flat_mirror", "constant_eye", "-", "psnr_masked", "18.00", "19.50", "19.00",
+                                   "FAIL"]
+    assert "FAIL: flat_mirror/constant_eye: psnr_masked 18.00 dB below the fail level 19.00 dB" in table
+    assert lines[-1] == "check FAILED: 6 values, 1 failures, 0 warnings (exit 2)"
+    data = json.loads(json.dumps(result_to_json := check.result_to_json(result)))
+    assert data["exit_code"] == 2 and len(data["rows"]) == 6
+    assert data["problems"][0]["case"] == "flat_mirror/constant_eye"
+    assert data["settings"]["resolution"] == [32, 24] and result_to_json["status"] == FAIL
