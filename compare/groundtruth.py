@@ -1,0 +1,355 @@
+"""Ray-traced ground truth: a scene rendered by Mitsuba 3 with true mirror and dielectric BSDFs.
+
+Two integrators, on the scene that :func:`compare.mitsuba_scene.scene_dict` translates:
+
+``"deterministic"`` (the default)
+    A specular-chain integrator in Python on Mitsuba's own BSDFs, vectorised in drjit. Camera
+    rays come from Mitsuba's sensor through the fixed ``ss x ss`` sub-pixel grid of
+    :func:`envmap_core.camera.screen_samples` (the pixel centres of the ``ss``-times-larger
+    image), so the image is the box-filtered mean of those samples, exactly as the cube-map
+    renderer's supersampling. At each hit it
+
+    1. adds the emission of what the ray hit: an environment wall, a textured or ambient
+       object (area emitters), or, for a miss, the ``envmap`` of a distant environment;
+    2. on surfaces with a diffuse lobe, adds the light of each ``directional`` emitter
+       (``bsdf.eval`` times irradiance) where a shadow ray towards it is unoccluded: the
+       physical truth, with shadows, which the cube-map renderer does not draw;
+    3. calls ``bsdf.sample`` once per component ``c`` (``BSDFContext.component = c``, delta
+       lobes only): a mirror gives one branch, a dielectric two (reflection with weight R,
+       transmission with weight (1 - R) eta^2, both exact, pdf 1), and keeps every branch
+       whose throughput exceeds ``eps``.
+
+    It loops to ``max_depth`` segments with Mitsuba's meaning (1 = visible emitters only).
+    There is no randomness: the same input gives the same bits (sums are taken in a fixed
+    order on the host).
+
+``"path"``
+    Mitsuba's ``path`` integrator with ``spp`` samples per pixel (independent sampler, box
+    filter), ``max_depth`` as above and ``rr_depth = max_depth`` (no Russian roulette), rendered
+    in passes of at most ~4M samples and averaged.
+
+Both model no more than the scene needs: the emitters are the environment, the textured and
+ambient objects and the directional lights (only present when a diffuse material uses them),
+and ``max_depth`` defaults to :func:`default_max_depth`, from the scene's specular chains.
+
+Notes
+-----
+On diffuse surfaces ``path`` also gathers the environment's and the other objects' light
+(indirect illumination), which the scene model's Diffuse (``albedo * (ka + kd E cos / pi)``)
+leaves out; ``deterministic`` follows the model (directional lights with shadows, plus
+``ka``). Compare the two on scenes without diffuse materials.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from envmap_core.camera import camera_frame, downsample, screen_samples
+from envmap_core.scene import Diffuse, Glass, Mirror, Mix, Scene
+
+from .errors import InputError
+from .mitsuba_scene import ENV_WALL_PREFIX, GEOMETRIES, scene_dict
+from .variants import use_variant
+
+__all__ = ["render", "trace_rays", "default_max_depth", "INTEGRATORS", "DEFAULT_SS", "DEFAULT_SPP",
+           "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
+
+INTEGRATORS = ("deterministic", "path")
+DEFAULT_SS = 4            # sub-pixel grid of the deterministic integrator (measured, see the report)
+DEFAULT_SPP = 1024        # samples per pixel of the path integrator
+DEFAULT_EPS = 1e-5        # branches of smaller throughput are dropped
+MIRROR_BOUNCES = 5        # specular bounces followed in scenes with mirrors only
+GLASS_BOUNCES = 10        # ... with glass (two interfaces per pass, internal reflections)
+_RAYS_PER_PASS = 1 << 21  # camera rays traced at once (bounds memory)
+_SAMPLES_PER_PASS = 1 << 22
+
+
+def default_max_depth(scene: Scene) -> int:
+    """Mitsuba ``max_depth`` (segments) for the scene's materials.
+
+    1 (visible emitters) + the specular bounces the materials can chain (:data:`MIRROR_BOUNCES`
+    with mirrors or reflective mixes, :data:`GLASS_BOUNCES` with glass or refractive mixes, 0
+    otherwise) + 1 for the light sample on diffuse surfaces.
+    """
+    materials = [obj.material for obj in scene.objects]
+    glass = any(isinstance(m, Glass) or (isinstance(m, Mix) and m.refraction > 0) for m in materials)
+    mirror = any(isinstance(m, Mirror) or (isinstance(m, Mix) and m.reflection > 0) for m in materials)
+    lit = any(isinstance(m, Diffuse) or (isinstance(m, Mix) and m.diffuse > 0) for m in materials)
+    bounces = GLASS_BOUNCES if glass else MIRROR_BOUNCES if mirror else 0
+    return 1 + bounces + int(lit)
+
+
+def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = None,
+           spp: int | None = None, seed: int = 0, max_depth: int | None = None,
+           geometry: str = "mesh", distant: str = "auto", variant: str | None = None,
+           eps: float = DEFAULT_EPS, progress: Callable[[float], None] | None = None) -> np.ndarray:
+    """Render the scene's ground truth with Mitsuba.
+
+    Parameters
+    ----------
+    scene : Scene
+        A validated scene.
+    integrator : {"deterministic", "path"}, keyword-only
+        See the module docstring.
+    ss : int, keyword-only
+        Sub-pixel grid of ``deterministic`` (``ss x ss`` samples per pixel); default
+        :data:`DEFAULT_SS`. Not used by ``path``.
+    spp : int, keyword-only
+        Samples per pixel of ``path``; default :data:`DEFAULT_SPP`. Not used by ``deterministic``.
+    seed : int, keyword-only
+        The ``path`` sampler's seed (``deterministic`` uses no random numbers).
+    max_depth : int, keyword-only
+        Segments per path (1 = visible emitters only); default :func:`default_max_depth`.
+    geometry : {"mesh", "analytic"}, keyword-only
+        See :func:`compare.mitsuba_scene.scene_dict`.
+    distant : {"auto", "box", "envmap"}, keyword-only
+        Representation of a distant environment (:func:`compare.mitsuba_scene.scene_dict`).
+    variant : str, keyword-only
+        Mitsuba variant (:func:`compare.variants.select_variant`); default ``llvm_ad_rgb``.
+    eps : float, keyword-only
+        ``deterministic`` drops branches whose throughput is at most ``eps``.
+    progress : callable, keyword-only
+        Called with the fraction done, in [0, 1].
+
+    Returns
+    -------
+    np.ndarray
+        float32 [H, W, 3], linear radiance, row 0 at the top.
+
+    Raises
+    ------
+    InputError
+        For an unknown integrator, geometry or variant, a setting out of range or given to the
+        integrator that does not use it, or a scene with no exact Mitsuba translation.
+    """
+    settings = _check_settings(scene, integrator, ss, spp, max_depth, geometry)
+    ss, spp, max_depth = settings["ss"], settings["spp"], settings["max_depth"]
+    use_variant(variant, integrator=integrator)
+    mi_scene = mi.load_dict(scene_dict(scene, geometry=geometry, distant=distant, max_depth=max_depth,
+                                       spp=spp or 1, seed=seed))
+    if integrator == "path":
+        return _render_path(mi_scene, spp, seed, progress)
+    return _render_deterministic(scene, mi_scene, ss, max_depth, eps, progress)
+
+
+def trace_rays(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, max_depth: int | None = None,
+               geometry: str = "mesh", distant: str = "auto", hide=(), variant: str | None = None,
+               eps: float = DEFAULT_EPS) -> np.ndarray:
+    """Radiance along given rays with the deterministic integrator (no camera).
+
+    Parameters
+    ----------
+    scene : Scene
+        A validated scene (its camera is not used).
+    origins, directions : np.ndarray
+        float [N, 3] each, world space; directions need not be unit length.
+    max_depth, geometry, distant, variant, eps : keyword-only
+        As for :func:`render`.
+    hide : iterable of str, keyword-only
+        Names of objects to leave out of the scene.
+
+    Returns
+    -------
+    np.ndarray
+        float32 [N, 3], linear radiance arriving at each origin along its direction.
+    """
+    origins = np.asarray(origins, np.float64).reshape(-1, 3)
+    directions = np.asarray(directions, np.float64).reshape(-1, 3)
+    if origins.shape != directions.shape:
+        raise ValueError(f"origins {origins.shape} and directions {directions.shape} differ in shape")
+    if max_depth is None:
+        max_depth = default_max_depth(scene)
+    use_variant(variant)
+    mi_scene = mi.load_dict(scene_dict(scene, geometry=geometry, distant=distant, hide=hide,
+                                       max_depth=max_depth))
+    tracer = _Tracer(mi_scene, max_depth, eps)
+    directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    result = np.zeros((len(origins), 3), np.float64)
+    for start in range(0, len(origins), _RAYS_PER_PASS):
+        stop = min(start + _RAYS_PER_PASS, len(origins))
+        ray = mi.Ray3f(_vector(mi.Point3f, origins[start:stop]), _vector(mi.Vector3f, directions[start:stop]))
+        result[start:stop] = tracer.trace(ray)
+    return result.astype(np.float32)
+
+
+# --------------------------------------------------------------------------- settings
+
+def _check_settings(scene, integrator, ss, spp, max_depth, geometry) -> dict:
+    if integrator not in INTEGRATORS:
+        raise InputError(f"unknown integrator {integrator!r} (expected one of {', '.join(INTEGRATORS)})")
+    if geometry not in GEOMETRIES:
+        raise InputError(f"unknown geometry {geometry!r} (expected one of {', '.join(GEOMETRIES)})")
+    if integrator == "deterministic":
+        if spp is not None:
+            raise InputError("--spp is for the path integrator; the deterministic one takes --ss")
+        ss = DEFAULT_SS if ss is None else ss
+        if not isinstance(ss, int) or not 1 <= ss <= 64:
+            raise InputError(f"ss must be an integer in [1, 64], got {ss!r}")
+    else:
+        if ss is not None:
+            raise InputError("--ss is for the deterministic integrator; the path one takes --spp")
+        spp = DEFAULT_SPP if spp is None else spp
+        if not isinstance(spp, int) or spp < 1:
+            raise InputError(f"spp must be a positive integer, got {spp!r}")
+    max_depth = default_max_depth(scene) if max_depth is None else max_depth
+    if not isinstance(max_depth, int) or max_depth < 1:
+        raise InputError(f"max_depth must be a positive integer, got {max_depth!r}")
+    return {"ss": ss, "spp": spp, "max_depth": max_depth}
+
+
+# --------------------------------------------------------------------------- path
+
+def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
+    """Mitsuba's own integrator, averaged over passes of at most _SAMPLES_PER_PASS samples."""
+    width, height = mi_scene.sensors()[0].film().crop_size()
+    per_pass = max(1, min(spp, _SAMPLES_PER_PASS // (width * height)))
+    total = np.zeros((height, width, 3), np.float64)
+    done = 0
+    for index in range(math.ceil(spp / per_pass)):
+        count = min(per_pass, spp - done)
+        # distinct, reproducible seeds per pass
+        image = mi.render(mi_scene, spp=count, seed=seed * 1_000_003 + index)
+        total += np.asarray(image, np.float64)[..., :3] * count
+        done += count
+        if progress is not None:
+            progress(done / spp)
+    return (total / spp).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- deterministic
+
+def _render_deterministic(scene: Scene, mi_scene, ss: int, max_depth: int, eps: float, progress) -> np.ndarray:
+    """The specular-chain integrator over the fixed ss x ss sub-pixel grid, in row bands."""
+    frame = camera_frame(scene.camera)
+    width, height = frame.width, frame.height
+    sensor = mi_scene.sensors()[0]
+    tracer = _Tracer(mi_scene, max_depth, eps)
+    # screen coordinates of the sub-pixel grid, row 0 at the top
+    p_screen = screen_samples(frame, ss)
+    radiance = np.zeros((height * ss, width * ss, 3), np.float64)
+    rows_per_pass = max(1, _RAYS_PER_PASS // (width * ss))
+    for start in range(0, height * ss, rows_per_pass):
+        stop = min(start + rows_per_pass, height * ss)
+        block = p_screen[start:stop].reshape(-1, 2)
+        # film coordinates in [0, 1]^2, as Mitsuba's sensor takes them
+        film = mi.Point2f(mi.Float(block[:, 0] / width), mi.Float(block[:, 1] / height))
+        ray, _ = sensor.sample_ray(time=0.0, sample1=0.5, sample2=film, sample3=mi.Point2f(0.5, 0.5))
+        radiance[start:stop] = tracer.trace(mi.Ray3f(ray.o, ray.d)).reshape(stop - start, width * ss, 3)
+        if progress is not None:
+            progress(stop / (height * ss))
+    return downsample(radiance, ss).astype(np.float32)
+
+
+class _Tracer:
+    """The specular-chain integrator on one loaded Mitsuba scene."""
+
+    def __init__(self, mi_scene, max_depth: int, eps: float):
+        self.scene = mi_scene
+        self.max_depth = max_depth
+        self.eps = eps
+        shapes = mi_scene.shapes()
+        # environment walls do not cast shadows: they enclose everything
+        self.wall_ids = [self._shape_id(s) for s in shapes if s.id().startswith(ENV_WALL_PREFIX)]
+        self.lights = [e for e in mi_scene.emitters() if mi.has_flag(e.flags(), mi.EmitterFlags.DeltaDirection)]
+        bsdfs = [s.bsdf() for s in shapes]
+        self.components = max([b.component_count() for b in bsdfs if b is not None] + [1])
+        self.lit = any(any(mi.has_flag(b.flags(c), mi.BSDFFlags.Smooth) for c in range(b.component_count()))
+                       for b in bsdfs if b is not None) and bool(self.lights)
+
+    @staticmethod
+    def _shape_id(shape) -> int:
+        return int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shape))[0])
+
+    def trace(self, ray) -> np.ndarray:
+        """float64 [N, 3]: radiance along each of the N rays (a vectorised mi.Ray3f)."""
+        count = dr.width(ray.o)
+        result = np.zeros((count, 3), np.float64)
+        origin = mi.UInt32(np.arange(count, dtype=np.uint32))   # which input ray a branch serves
+        throughput = mi.Color3f(1.0)
+        for depth in range(1, self.max_depth + 1):
+            si = self.scene.ray_intersect(ray)
+            # 1. emission of what the ray hit (for a miss: the distant environment, if any)
+            emitted = si.emitter(self.scene).eval(si)
+            _accumulate(result, origin, throughput * emitted)
+            if depth == self.max_depth:
+                break
+            valid = si.is_valid()
+            bsdf = si.bsdf(ray)
+            # 2. directional lights on diffuse lobes, with shadow rays
+            if self.lit:
+                for light in self.lights:
+                    _accumulate(result, origin, throughput * self._direct(si, bsdf, light, valid))
+            # 3. one branch per delta component
+            branches = []
+            for component in range(self.components):
+                ctx = mi.BSDFContext(mi.TransportMode.Radiance, int(mi.BSDFFlags.Delta), component)
+                bs, weight = bsdf.sample(ctx, si, 0.5, mi.Point2f(0.5, 0.5), valid)
+                weight = throughput * weight
+                keep = valid & (bs.pdf > 0) & (dr.max(weight) > self.eps)
+                branches.append((keep, si.spawn_ray(si.to_world(bs.wo)), weight))
+            ray, throughput, origin = _compact(branches, origin)
+            if ray is None:
+                break
+        return result
+
+    def _direct(self, si, bsdf, light, valid):
+        """Reflected light of one directional emitter at the hits, zero where shadowed."""
+        ds, irradiance = light.sample_direction(si, mi.Point2f(0.5, 0.5), valid)
+        ctx = mi.BSDFContext(mi.TransportMode.Radiance, int(mi.BSDFFlags.Smooth))
+        value = bsdf.eval(ctx, si, si.to_local(ds.d), valid)
+        lit = valid & (dr.max(value) > 0)
+        blocker = self.scene.ray_intersect(si.spawn_ray(ds.d), lit)
+        blocked = blocker.is_valid()
+        if self.wall_ids:
+            ids = dr.reinterpret_array(mi.UInt32, blocker.shape)
+            for wall in self.wall_ids:
+                blocked &= ids != wall
+        return dr.select(lit & ~blocked, value * irradiance, 0.0)
+
+
+def _accumulate(result: np.ndarray, origin, value) -> None:
+    """result[origin[i]] += value[i], summed in a fixed order on the host (same bits every run)."""
+    value = np.asarray(value, np.float64)          # [3, N]
+    index = np.asarray(origin, np.int64)
+    nonzero = np.flatnonzero(value.any(axis=0))
+    if nonzero.size == 0:
+        return
+    for k in range(3):
+        result[:, k] += np.bincount(index[nonzero], weights=value[k, nonzero], minlength=len(result))
+
+
+def _compact(branches, origin):
+    """The kept branches as one ray batch: (mi.Ray3f, throughput, origin) or (None, None, None)."""
+    parts = []
+    for keep, ray, weight in branches:
+        index = np.flatnonzero(np.asarray(keep))
+        if index.size:
+            parts.append((mi.UInt32(index.astype(np.uint32)), ray, weight))
+    if not parts:
+        return None, None, None
+
+    def gathered(kind, get):
+        values = [dr.gather(kind, get(ray, weight), idx) for idx, ray, weight in parts]
+        return values[0] if len(values) == 1 else _concat(kind, values)
+
+    o = gathered(mi.Point3f, lambda r, w: r.o)
+    d = gathered(mi.Vector3f, lambda r, w: r.d)
+    throughput = gathered(mi.Color3f, lambda r, w: w)
+    origin = gathered(mi.UInt32, lambda r, w: origin)
+    return mi.Ray3f(o, d), throughput, origin
+
+
+def _concat(kind, values):
+    """Concatenate drjit arrays of one type (3-vectors component-wise)."""
+    if kind is mi.UInt32:
+        return mi.UInt32(np.concatenate([np.asarray(v) for v in values]))
+    return kind(*(mi.Float(np.concatenate([np.asarray(v)[k] for v in values])) for k in range(3)))
+
+
+def _vector(kind, array: np.ndarray):
+    return kind(*(mi.Float(np.ascontiguousarray(array[:, k], np.float32)) for k in range(3)))
