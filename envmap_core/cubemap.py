@@ -425,6 +425,8 @@ class CubeMap:
         """
         d = _as_directions(dir_world)
         shape = d.shape[:-1]
+        if d.size == 0:                                      # drjit arrays cannot be empty
+            return np.zeros((*shape, self.channels), dtype=np.float32)
         d = d.reshape(-1, 3)
         d = d / np.max(np.abs(d), axis=-1, keepdims=True)   # into float32's range
         B = backend()
@@ -438,7 +440,7 @@ class CubeMap:
         Parameters
         ----------
         d : B.Array3f
-            World-space directions (``B = backend()``), non-zero, finite.
+            World-space directions (``B = backend()``), non-zero, finite, at least one.
         filter : {"bilinear", "nearest"}
             Seamless bilinear or nearest texel.
 
@@ -481,7 +483,10 @@ def write_cross(path, cubemap: CubeMap) -> None:
 
 
 def read_faces(pattern: str) -> CubeMap:
-    """A cube map from 6 face files: ``pattern`` contains ``{face}``, replaced by each of :data:`FACE_NAMES`."""
+    """A cube map from 6 face image files.
+
+    ``pattern`` contains ``{face}``, replaced by each of :data:`FACE_NAMES` ("sky_{face}.exr").
+    """
     if "{face}" not in pattern:
         raise ValueError(f"face file pattern {pattern!r} must contain '{{face}}'")
     faces = []

@@ -57,7 +57,8 @@ def smooth_function(d):
 def smooth_equirect(height, width):
     """smooth_function on a Mitsuba lat-long grid: float32 [height, width, 3]."""
     row, col = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
-    return smooth_function(equirect_uv_to_direction((col + 0.5) / width, row / (height - 1))).astype(np.float32)
+    d = equirect_uv_to_direction((col + 0.5) / width, row / (height - 1))
+    return smooth_function(d).astype(np.float32)
 
 
 def smooth_cubemap(n):
@@ -259,7 +260,7 @@ def test12_nearest_and_bilinear_agree_at_texel_centres():
 
 def test13_sample_dr_types_and_cache():
     B = backend()
-    d = B.Array3f(to_device(np.array([1.0, 0.0])), to_device(np.array([0.2, 1.0])), to_device(np.array([0.1, 0.3])))
+    d = B.Array3f(*(to_device(np.array(c)) for c in ([1.0, 0.0], [0.2, 1.0], [0.1, 0.3])))
     grey = CubeMap(np.ones((6, 4, 4, 1)))
     values = grey.sample_dr(d)
     assert isinstance(values, list) and len(values) == 1 and np.allclose(to_numpy(values[0]), 1)
@@ -268,6 +269,7 @@ def test13_sample_dr_types_and_cache():
     assert rgb._texture_dr() is rgb._texture_dr()
     assert CubeMap(np.ones((6, 4, 4, 4))).sample([[0, 0, 1]], filter="nearest").shape == (1, 4)
     assert rgb.sample(np.zeros((2, 5, 3)) + [0, 1, 0]).shape == (2, 5, 3)
+    assert rgb.sample(np.zeros((0, 3))).shape == (0, 3)
     with pytest.raises(ValueError, match="unknown filter"):
         rgb.sample_dr(d, filter="trilinear")
 

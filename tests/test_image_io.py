@@ -40,7 +40,8 @@ def test01_srgb_golden_values():
     assert float(linear_to_srgb(0.5)) == pytest.approx(0.7353569, abs=1e-7)
     assert float(srgb_to_linear(0.04045)) == pytest.approx(0.0031308, abs=1e-7)
     assert float(srgb_to_linear(0.7353569)) == pytest.approx(0.5, abs=3e-7)
-    assert linear_to_srgb([0.0, 1.0]).tolist() == [0.0, 1.0] and srgb_to_linear([0.0, 1.0]).tolist() == [0.0, 1.0]
+    assert linear_to_srgb([0.0, 1.0]).tolist() == [0.0, 1.0]
+    assert srgb_to_linear([0.0, 1.0]).tolist() == [0.0, 1.0]
     assert linear_to_srgb(np.zeros((2, 3))).dtype == np.float32
 
 
@@ -48,8 +49,8 @@ def test02_srgb_curves_are_inverse_and_continuous():
     x = np.linspace(0, 1, 100001)
     assert np.abs(srgb_to_linear(linear_to_srgb(x)) - x).max() < 1e-6      # measured 1.2e-7
     # the two pieces meet at the knee
-    assert float(linear_to_srgb(0.0031308 + 1e-9)) == pytest.approx(float(linear_to_srgb(0.0031308)), abs=1e-6)
-    assert float(srgb_to_linear(0.04045 + 1e-9)) == pytest.approx(float(srgb_to_linear(0.04045)), abs=1e-6)
+    for curve, knee in ((linear_to_srgb, 0.0031308), (srgb_to_linear, 0.04045)):
+        assert float(curve(knee + 1e-9)) == pytest.approx(float(curve(knee)), abs=1e-6)
     assert np.all(np.diff(linear_to_srgb(x)) >= 0)
 
 
@@ -114,7 +115,8 @@ def test09_exr_channels(tmp_path):
     image = read_image(tmp_path / "y.exr")
     assert image.dtype == np.float32 and image.shape == (2, 3, 3)
     assert np.array_equal(image[..., 2], luminance.astype(np.float32))
-    write_exr_channels(tmp_path / "rgba.exr", {c: np.full((2, 2), k, np.float32) for k, c in enumerate("RGBA")})
+    rgba = {name: np.full((2, 2), k, np.float32) for k, name in enumerate("RGBA")}
+    write_exr_channels(tmp_path / "rgba.exr", rgba)
     assert read_image(tmp_path / "rgba.exr")[0, 0].tolist() == [0.0, 1.0, 2.0]
     write_exr_channels(tmp_path / "z.exr", {"Z": np.zeros((2, 2), np.float32)})
     with pytest.raises(ImageError, match=r"z\.exr: OpenEXR file has no R, G, B or Y channels \(has Z\)"):
