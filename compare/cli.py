@@ -131,7 +131,20 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_groundtruth(args) -> int:
-    raise InputError("groundtruth: not available yet")
+    from envmap_core.image_io import write_image
+    from envmap_core.scene import load_scene
+
+    from .cache import render_cached
+    if args.output.suffix.lower() not in (".exr", ".png"):
+        raise InputError(f"{args.output}: the output must be .exr (linear) or .png (sRGB)")
+    scene = load_scene(args.scene)
+    result = render_cached(scene, integrator=args.integrator, ss=args.ss, spp=args.spp,
+                           variant=args.variant, use_cache=not args.no_cache)
+    write_image(args.output, result.image)
+    width, height = scene.camera.resolution
+    source = "cached" if result.hit else f"{result.seconds:.2f} s"
+    print(f"{args.output}: {width}x{height} {args.integrator} ground truth ({source})")
+    return 0
 
 
 def _cmd_report(args) -> int:

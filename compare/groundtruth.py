@@ -53,10 +53,10 @@ from envmap_core.camera import camera_frame, downsample, screen_samples
 from envmap_core.scene import Diffuse, Glass, Mirror, Mix, Scene
 
 from .errors import InputError
-from .mitsuba_scene import ENV_WALL_PREFIX, GEOMETRIES, scene_dict
-from .variants import use_variant
+from .mitsuba_scene import DISTANT_MODES, ENV_WALL_PREFIX, GEOMETRIES, scene_dict
+from .variants import select_variant, use_variant
 
-__all__ = ["render", "trace_rays", "default_max_depth", "INTEGRATORS", "DEFAULT_SS", "DEFAULT_SPP",
+__all__ = ["render", "trace_rays", "default_max_depth", "resolve_settings", "INTEGRATORS", "DEFAULT_SS", "DEFAULT_SPP",
            "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
@@ -127,14 +127,14 @@ def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = 
         For an unknown integrator, geometry or variant, a setting out of range or given to the
         integrator that does not use it, or a scene with no exact Mitsuba translation.
     """
-    settings = _check_settings(scene, integrator, ss, spp, max_depth, geometry)
-    ss, spp, max_depth = settings["ss"], settings["spp"], settings["max_depth"]
-    use_variant(variant, integrator=integrator)
-    mi_scene = mi.load_dict(scene_dict(scene, geometry=geometry, distant=distant, max_depth=max_depth,
-                                       spp=spp or 1, seed=seed))
+    settings = resolve_settings(scene, integrator=integrator, ss=ss, spp=spp, seed=seed, max_depth=max_depth,
+                                geometry=geometry, distant=distant, variant=variant, eps=eps)
+    use_variant(settings["variant"], integrator=integrator)
+    mi_scene = mi.load_dict(scene_dict(scene, geometry=geometry, distant=distant, max_depth=settings["max_depth"],
+                                       spp=settings["spp"] or 1, seed=settings["seed"] or 0))
     if integrator == "path":
-        return _render_path(mi_scene, spp, seed, progress)
-    return _render_deterministic(scene, mi_scene, ss, max_depth, eps, progress)
+        return _render_path(mi_scene, settings["spp"], settings["seed"], progress)
+    return _render_deterministic(scene, mi_scene, settings["ss"], settings["max_depth"], settings["eps"], progress)
 
 
 def trace_rays(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, max_depth: int | None = None,
@@ -179,27 +179,51 @@ def trace_rays(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, max
 
 # --------------------------------------------------------------------------- settings
 
-def _check_settings(scene, integrator, ss, spp, max_depth, geometry) -> dict:
+def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int | None = None,
+                     spp: int | None = None, seed: int = 0, max_depth: int | None = None,
+                     geometry: str = "mesh", distant: str = "auto", variant: str | None = None,
+                     eps: float = DEFAULT_EPS) -> dict:
+    """The settings :func:`render` will use, every default filled in (a cache key's input).
+
+    Settings an integrator does not use are None (``spp`` and ``seed`` for ``deterministic``,
+    ``ss`` and ``eps`` for ``path``), so they do not tell two equal renders apart.
+
+    Raises
+    ------
+    InputError
+        As :func:`render`.
+    """
     if integrator not in INTEGRATORS:
         raise InputError(f"unknown integrator {integrator!r} (expected one of {', '.join(INTEGRATORS)})")
     if geometry not in GEOMETRIES:
         raise InputError(f"unknown geometry {geometry!r} (expected one of {', '.join(GEOMETRIES)})")
+    if distant not in DISTANT_MODES:
+        raise InputError(f"unknown distant mode {distant!r} (expected one of {', '.join(DISTANT_MODES)})")
     if integrator == "deterministic":
         if spp is not None:
             raise InputError("--spp is for the path integrator; the deterministic one takes --ss")
         ss = DEFAULT_SS if ss is None else ss
-        if not isinstance(ss, int) or not 1 <= ss <= 64:
+        if isinstance(ss, bool) or not isinstance(ss, int) or not 1 <= ss <= 64:
             raise InputError(f"ss must be an integer in [1, 64], got {ss!r}")
+        if not (isinstance(eps, (int, float)) and 0 <= eps < 1):
+            raise InputError(f"eps must be in [0, 1), got {eps!r}")
+        seed = None
     else:
         if ss is not None:
             raise InputError("--ss is for the deterministic integrator; the path one takes --spp")
         spp = DEFAULT_SPP if spp is None else spp
-        if not isinstance(spp, int) or spp < 1:
+        if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
             raise InputError(f"spp must be a positive integer, got {spp!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+        eps = None
     max_depth = default_max_depth(scene) if max_depth is None else max_depth
-    if not isinstance(max_depth, int) or max_depth < 1:
+    if isinstance(max_depth, bool) or not isinstance(max_depth, int) or max_depth < 1:
         raise InputError(f"max_depth must be a positive integer, got {max_depth!r}")
-    return {"ss": ss, "spp": spp, "max_depth": max_depth}
+    variant = select_variant(variant, integrator=integrator)
+    return {"integrator": integrator, "ss": ss, "spp": spp, "seed": seed, "max_depth": max_depth,
+            "geometry": geometry, "distant": distant, "variant": variant,
+            "eps": None if eps is None else float(eps)}
 
 
 # --------------------------------------------------------------------------- path
