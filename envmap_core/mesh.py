@@ -27,7 +27,7 @@ __all__ = ["Mesh", "box", "face_normals", "load_obj", "merge", "plane", "rotatio
 
 # --------------------------------------------------------------------------- Mesh
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False)   # eq=False: arrays have no single truth value
 class Mesh:
     """An indexed triangle mesh with per-vertex normals and texture coordinates.
 
@@ -91,6 +91,7 @@ def _unit(vectors, axis=-1):
 
 
 def _check_tessellation(tessellation, minimum: int) -> int:
+    """``tessellation`` as an int, at least ``minimum``."""
     n = operator.index(tessellation)
     if n < minimum:
         raise ValueError(f"tessellation must be at least {minimum}, not {n}")
@@ -220,7 +221,7 @@ def box() -> Mesh:
         Faces in the order +x, -x, +y, -y, +z, -z (4 vertices each). Each face carries the
         whole image [0, 1]^2, upright seen from outside: the side faces with +y up, the top
         face like :func:`plane` (upright seen from above by a viewer on the +z side), the
-        bottom face mirrored from it (upright seen from below with +x on the right).
+        bottom face upright seen from below with +x on the right and +z at the top.
     """
     corner_uv = np.array([[0, 0], [0, 1], [1, 1], [1, 0]], np.float64)   # CCW from outside
     positions, normals, uvs = [], [], []
@@ -298,7 +299,8 @@ def _read_bpt(path) -> np.ndarray:
         count = int(words[0])
         indices = np.array([[int(i) - 1 for i in w.split(",")] for w in words[1:1 + count]])
         vertex_count = int(words[1 + count])
-        points = np.array([[float(x) for x in w.split(",")] for w in words[2 + count:2 + count + vertex_count]])
+        points = np.array([[float(x) for x in w.split(",")]
+                           for w in words[2 + count:2 + count + vertex_count]])
     except (ValueError, IndexError) as error:
         raise ValueError(f"{path}: not a Bezier patch file ({error})") from None
     if indices.shape != (count, 16) or points.shape != (vertex_count, 3):
@@ -421,7 +423,8 @@ def _outward_signs(control) -> np.ndarray:
     triangles = np.concatenate([t.reshape(-1, 3) for t in _grid_triangles(n + 1, n + 1)])
     triangles = (triangles + (n + 1) ** 2 * np.arange(len(control))[:, None, None]).reshape(-1, 3)
     grid = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
-    samples = grid[np.ix_(_SIGN_SAMPLES, _SIGN_SAMPLES)].ravel() + (n + 1) ** 2 * np.arange(len(control))[:, None]
+    samples = (grid[np.ix_(_SIGN_SAMPLES, _SIGN_SAMPLES)].ravel()
+               + (n + 1) ** 2 * np.arange(len(control))[:, None])                 # [P, 9]
     step = 1e-3 * np.linalg.norm(p.max(0) - p.min(0)) * _unit(np.cross(s_u[samples], s_v[samples]))
     front, back = (p[samples] + step).reshape(-1, 3), (p[samples] - step).reshape(-1, 3)
     votes = sum(_is_outside(front, d, p[triangles]).astype(int) - _is_outside(back, d, p[triangles])
@@ -476,8 +479,9 @@ def load_obj(path) -> Mesh:
     positions = np.array(data["v"], np.float64).reshape(-1, 3)
     smooth = _unit(_area_normals(positions, corners[triangles, 0], np.arange(len(positions)),
                                  len(positions)))
+    # index -1 (no vn, no vt) picks the zero row appended at the end
     normals = np.array(data["vn"] + [[0.0, 0.0, 0.0]], np.float64)[corners[:, 2]]
-    normals = np.where((corners[:, 2:] >= 0), normals, smooth[corners[:, 0]])
+    normals = np.where(corners[:, 2:] >= 0, normals, smooth[corners[:, 0]])
     _check_obj_normals(path, normals, triangles, data["lines"])
     uvs = np.array(data["vt"] + [[0.0, 0.0]], np.float64)[corners[:, 1]]
     return _mesh(positions[corners[:, 0]], normals, uvs, triangles)
@@ -518,22 +522,15 @@ def _obj_numbers(args, least: int, most: int, where: str, keyword: str) -> list:
     """Floats of one statement, between ``least`` and ``most`` of them."""
     if not least <= len(args) <= most:
         raise ValueError(f"{where}: '{keyword}' needs {least} to {most} numbers, not {len(args)}")
-    try:
-        numbers = [float(a) for a in args]
-    except ValueError:
-        bad = next(a for a in args if not _is_float(a))
-        raise ValueError(f"{where}: bad number {bad!r}") from None
+    numbers = []
+    for text in args:
+        try:
+            numbers.append(float(text))
+        except ValueError:
+            raise ValueError(f"{where}: bad number {text!r}") from None
     if not all(np.isfinite(numbers)):
         raise ValueError(f"{where}: '{keyword}' holds NaN or Inf")
     return numbers
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _add_obj_face(data: dict, args, where: str, line: int):
@@ -582,7 +579,8 @@ def _check_obj_normals(path, normals, triangles, lines):
 # --------------------------------------------------------------------------- transform and merge
 
 def rotation_matrix(rotation_deg) -> np.ndarray:
-    """R = Rz @ Ry @ Rx: rotate by ``rotation_deg[0]`` degrees about x, then y, then z.
+    """R = Rz @ Ry @ Rx: rotate ``rotation_deg[0]`` degrees about x, then ``[1]`` about y,
+    then ``[2]`` about z (fixed axes).
 
     Right-handed: +90 degrees about y takes +x to -z; +90 about x takes +y to +z.
 
@@ -623,8 +621,9 @@ def transform(mesh: Mesh, *, position=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0
     """
     rotation = rotation_matrix(rotation_deg)
     translation = np.asarray(position, np.float64)
-    scale_xyz = np.broadcast_to(np.asarray(scale, np.float64), (3,)) if np.ndim(scale) == 0 \
-        else np.asarray(scale, np.float64)
+    scale_xyz = np.asarray(scale, np.float64)
+    if scale_xyz.ndim == 0:
+        scale_xyz = np.full(3, scale_xyz)
     if translation.shape != (3,) or not np.all(np.isfinite(translation)):
         raise ValueError(f"position must be 3 finite numbers, not {position!r}")
     if scale_xyz.shape != (3,) or not np.all(np.isfinite(scale_xyz)) or np.any(scale_xyz == 0):

@@ -101,10 +101,12 @@ def test05_sphere_matches_the_peer_grid():
     peer = np.stack([np.sin(v) * np.cos(u), np.cos(v), np.sin(v) * np.sin(u)], -1).reshape(-1, 3)
     g = np.arange((n + 1) * (2 * n + 1)).reshape(n + 1, 2 * n + 1)
     a, b, c, d = g[:-1, :-1], g[:-1, 1:], g[1:, :-1], g[1:, 1:]
-    peer_triangles = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    peer_triangles = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3),
+                                     np.stack([a, d, c], -1).reshape(-1, 3)])
     mesh = meshes.sphere(n)
     np.testing.assert_array_equal(mesh.positions, peer.astype(np.float32))
-    np.testing.assert_allclose(mesh.uvs, np.stack([u / (2 * np.pi), v / np.pi], -1).reshape(-1, 2), atol=1e-7)
+    uv = np.stack([u / (2 * np.pi), v / np.pi], -1).reshape(-1, 2)
+    np.testing.assert_allclose(mesh.uvs, uv, atol=1e-7)
     # ours are the peer's 1024 triangles, same winding, less 64 with two corners on a pole
     assert len(peer_triangles) == 1024
     ours = set(map(tuple, mesh.triangles.tolist()))
@@ -163,7 +165,7 @@ def test09_teapot_bounding_box(teapot16):
     assert np.all(np.abs(lo + hi) < 1e-6)
     # computed from the control points: handle x = -3 and the height 3.15 (z-up) are patch
     # corners, the body radius 2 a patch edge; the spout tip is the largest grid sample of
-    # the cubic with control x (3.3, 3.525, 3.45, 3.2) (patch 19's edge v = 0); its maximum
+    # the cubic with control x (3.3, 3.525, 3.45, 3.2) (0-based patch 19, edge v = 0); its maximum
     # over all u would be 3.434075, reached only for fine grids
     t = np.linspace(0, 1, 17)
     spout = (np.array([(1 - t) ** 3, 3 * (1 - t) ** 2 * t, 3 * (1 - t) * t ** 2, t ** 3]).T
@@ -176,7 +178,8 @@ def test10_teapot_normals_unit_and_uv(teapot16):
     assert np.all(np.isfinite(teapot16.normals)) and np.all(np.isfinite(teapot16.positions))
     np.testing.assert_allclose(np.linalg.norm(teapot16.normals, axis=1), 1, atol=1e-6)
     t = np.linspace(0, 1, 17)
-    np.testing.assert_allclose(teapot16.uvs[:17 * 17], np.stack(np.meshgrid(t, t, indexing="ij"), -1).reshape(-1, 2))
+    first_patch = np.stack(np.meshgrid(t, t, indexing="ij"), -1).reshape(-1, 2)      # (u, v), u rows
+    np.testing.assert_allclose(teapot16.uvs[:17 * 17], first_patch)
 
 
 def test11_teapot_normals_point_outward(teapot16):
@@ -245,7 +248,8 @@ def test15_teapot_orientation_does_not_depend_on_the_file(tmp_path):
     order = np.arange(len(original.positions)).reshape(32, 9, 9)
     order[list(FLIPPED)] = order[list(FLIPPED)].transpose(0, 2, 1)
     for field in ("positions", "normals"):
-        np.testing.assert_allclose(getattr(flipped, field)[order.ravel()], getattr(original, field), atol=1e-6)
+        np.testing.assert_allclose(getattr(flipped, field)[order.ravel()], getattr(original, field),
+                                   atol=1e-6)
     assert flipped.triangle_count == original.triangle_count
     assert corner_fronts(flipped).min() > 0.2
 
@@ -267,7 +271,8 @@ SQUARE = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
     (SQUARE + "f 1 2 3 4\n", [[0, 1, 2], [0, 2, 3]]),
     (SQUARE + "v 0.5 2 0\nf 1 2 3 5 4\n", [[0, 1, 2], [0, 2, 3], [0, 3, 4]]),
     (SQUARE + "f -4 -3 -2 -1\n", [[0, 1, 2], [0, 2, 3]]),
-    ("# a comment\no obj\ng group\ns 1\nmtllib x.mtl\nusemtl m\n" + SQUARE + "f 1 2 3  # tail\n", [[0, 1, 2]]),
+    ("# a comment\no obj\ng group\ns 1\nmtllib x.mtl\nusemtl m\n" + SQUARE + "f 1 2 3  # tail\n",
+     [[0, 1, 2]]),
 ])
 def test17_load_obj_faces(tmp_path, text, triangles):
     mesh = meshes.load_obj(write(tmp_path, text))
@@ -280,7 +285,8 @@ def test18_load_obj_uv_and_normal_forms(tmp_path):
     text = SQUARE + "vt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 2\nvn 0 1 0\n" \
         "f 1/1 2/2 3/3\nf 1//1 3//2 4//1\nf 1/1/1 3/3/2 -1/-1/-1\n"
     mesh = meshes.load_obj(write(tmp_path, text))
-    # one vertex per distinct (v, vt, vn): (1,1,-) (2,2,-) (3,3,-) (1,-,1) (3,-,2) (4,-,1) (1,1,1) (3,3,2) (4,3,2)
+    # one vertex per distinct (v, vt, vn):
+    # (1,1,-) (2,2,-) (3,3,-) (1,-,1) (3,-,2) (4,-,1) (1,1,1) (3,3,2) (4,3,2)
     assert len(mesh.positions) == 9 and mesh.triangle_count == 3
     np.testing.assert_array_equal(mesh.uvs[[0, 1, 2, 3, 8]], [[0, 0], [1, 0], [1, 1], [0, 0], [1, 1]])
     np.testing.assert_array_equal(mesh.normals[[3, 4, 8]], [[0, 0, 1], [0, 1, 0], [0, 1, 0]])
@@ -352,8 +358,8 @@ def test23_transform_normals_under_non_uniform_scale():
     scale, rotation = np.array([3, 0.5, 1.5]), meshes.rotation_matrix((30, -40, 75))
     ellipsoid = meshes.transform(meshes.sphere(8), rotation_deg=(30, -40, 75), scale=scale)
     gradient = (ellipsoid.positions @ rotation / scale ** 2) @ rotation.T
-    np.testing.assert_allclose(ellipsoid.normals, gradient / np.linalg.norm(gradient, axis=1, keepdims=True),
-                               atol=1e-5)
+    gradient /= np.linalg.norm(gradient, axis=1, keepdims=True)
+    np.testing.assert_allclose(ellipsoid.normals, gradient, atol=1e-5)
 
 
 @settings(max_examples=30, deadline=None, database=None)
