@@ -458,6 +458,8 @@ def _parse_object(table: dict, where: _Where, path: Path) -> Object:
         (where / "path").fail(f'only used with shape = "mesh", not {obj.shape!r}')
     if obj.tessellation is not None and obj.shape in ("box", "mesh"):
         (where / "tessellation").fail(f"not used by shape {obj.shape!r}")
+    if obj.shape == "sphere" and obj.tessellation < 2:
+        (where / "tessellation").fail(f"a sphere needs at least 2, got {obj.tessellation}")
     return obj
 
 

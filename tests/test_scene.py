@@ -81,6 +81,8 @@ def test02_unknown_key_names_file_key_path_and_suggestion(tmp_path):
     (('shape = "sphere"', 'shape = "box"\ntessellation = 4'), "scene.toml: objects[0].tessellation: not used by shape 'box'"),
     (('shape = "sphere"', 'shape = "mesh"'), 'scene.toml: objects[0]: shape "mesh" needs path'),
     (('shape = "sphere"', 'shape = "sphere"\nscale = 0'), "scene.toml: objects[0].scale: scale must be non-zero"),
+    (("shape = \"sphere\"", "shape = \"sphere\"\ntessellation = 1"),
+     "scene.toml: objects[0].tessellation: a sphere needs at least 2, got 1"),
     (("schema = 1", "schema = 2"), "scene.toml: schema: unsupported schema 2 (this version reads 1)"),
     (("schema = 1", ""), "scene.toml: missing key 'schema'"),
     (("[camera]", '[[lights]]\ndirection = [0, -1, 0]\n[camera]'),
