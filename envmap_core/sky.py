@@ -1,10 +1,13 @@
 """The ``procedural = "sky"`` environment: Mitsuba's ``sunsky`` emitter baked into an equirect.
 
 This is the one place where ``envmap_core`` uses Mitsuba, imported on first use only, so the
-cube-map renderer runs without it for every other environment. The bake evaluates the emitter
-at ``samples x samples`` directions inside each texel of a Mitsuba lat-long image and averages
-them, so the sun's small disc keeps its energy. ``sunsky`` is Z-up in its own frame; world is
-Y-up: ``d_local = (d.x, -d.z, d.y)``.
+cube-map renderer runs without it for every other environment. The bake evaluates the sky
+(``sun_scale = 0``) at ``samples x samples`` directions inside each texel of a Mitsuba lat-long
+image and averages them. The sun's disc (0.5358 degrees, Mitsuba's default aperture) is far
+smaller than a texel, so point samples would miss it or hit it at full radiance: instead its
+radiance times its solid angle is deposited into the texel that contains the sun's direction,
+which keeps its energy (the sun becomes one bright texel). ``sunsky`` is Z-up in its own frame;
+world is Y-up: ``d_local = (d.x, -d.z, d.y)``.
 """
 
 from __future__ import annotations
@@ -26,14 +29,36 @@ def bake_sky(sky: Sky, samples: int = 4) -> np.ndarray:
     if not mi.variant():
         mi.set_variant("llvm_ad_rgb", "scalar_rgb")
     width, height = sky.resolution
-    dir_world = _texel_directions(width, height, samples)
-    emitter = mi.load_dict({"type": "sunsky", "turbidity": sky.turbidity,
-                            "sun_direction": _world_to_local(np.asarray(sky.sun_direction, float))})
-    si = dr.zeros(mi.SurfaceInteraction3f, len(dir_world))
-    local = _world_to_local(dir_world)
-    si.wi = -mi.Vector3f(local[:, 0], local[:, 1], local[:, 2])
-    radiance = np.array(emitter.eval(si)).T.reshape(height, samples, width, samples, 3)
-    return radiance.mean(axis=(1, 3)).astype(np.float32)
+    sun_world = np.asarray(sky.sun_direction, float) / np.linalg.norm(sky.sun_direction)
+
+    def evaluate(dir_world, **scales):
+        emitter = mi.load_dict({"type": "sunsky", "turbidity": sky.turbidity,
+                                "sun_direction": _world_to_local(sun_world).tolist(), **scales})
+        local = _world_to_local(dir_world)
+        si = dr.zeros(mi.SurfaceInteraction3f, len(local))
+        si.wi = -mi.Vector3f(local[:, 0], local[:, 1], local[:, 2])
+        return np.array(emitter.eval(si)).T
+
+    sky_radiance = evaluate(_texel_directions(width, height, samples), sun_scale=0.0)
+    image = sky_radiance.reshape(height, samples, width, samples, 3).mean(axis=(1, 3))
+    if sun_world[1] > 0:   # below the horizon the sunsky model has no sun
+        row, col, texel_solid_angle = _containing_texel(sun_world, width, height)
+        sun_radiance = evaluate(sun_world[None], sky_scale=0.0)[0]
+        image[row, col] += sun_radiance * _SUN_SOLID_ANGLE / texel_solid_angle
+    return image.astype(np.float32)
+
+
+_SUN_SOLID_ANGLE = 2 * np.pi * (1 - np.cos(np.radians(0.5358 / 2)))   # Mitsuba's default sun aperture
+
+
+def _containing_texel(dir_world: np.ndarray, width: int, height: int) -> tuple[int, int, float]:
+    """Row, column and solid angle (sr) of the lat-long texel nearest to a unit direction."""
+    theta = np.arccos(np.clip(dir_world[1], -1, 1))
+    phi = np.arctan2(dir_world[0], -dir_world[2]) % (2 * np.pi)
+    row = int(np.clip(np.rint(theta / np.pi * (height - 1)), 1, height - 2))
+    col = int(np.floor(phi / (2 * np.pi) * width)) % width
+    solid_angle = (2 * np.pi / width) * (np.pi / (height - 1)) * np.sin(np.pi * row / (height - 1))
+    return row, col, float(solid_angle)
 
 
 def _texel_directions(width: int, height: int, samples: int) -> np.ndarray:

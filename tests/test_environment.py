@@ -1,0 +1,69 @@
+"""Environment sources: every kind of image source gives the same cube map for the same content."""
+
+import numpy as np
+import pytest
+
+from envmap_core.cubemap import FACE_NAMES, CubeMap, procedural_gradient, write_cross
+from envmap_core.environment import environment_cubemap, environment_equirect
+from envmap_core.image_io import write_image
+from envmap_core.scene import parse_scene
+
+
+def scene_with(tmp_path, **environment):
+    data = {"schema": 1, "camera": {}, "environment": environment,
+            "objects": [{"name": "ball", "shape": "sphere", "material": {"type": "mirror"}}]}
+    return parse_scene(data, tmp_path / "scene.toml")
+
+
+def test01_faces_cross_and_procedural_sources_agree(tmp_path):
+    reference = procedural_gradient(16)
+    for name, face in zip(FACE_NAMES, reference.faces):
+        write_image(tmp_path / f"room_{name}.exr", face)
+    write_cross(tmp_path / "room_cross.exr", reference)
+    faces = environment_cubemap(scene_with(tmp_path, faces="room_{face}.exr", face_size=16))
+    cross = environment_cubemap(scene_with(tmp_path, cross="room_cross.exr", face_size=16))
+    procedural = environment_cubemap(scene_with(tmp_path, procedural="gradient", face_size=16))
+    assert np.array_equal(faces.faces, reference.faces)
+    assert np.array_equal(cross.faces, reference.faces)
+    assert np.array_equal(procedural.faces, reference.faces)
+
+
+def test02_face_size_reduces_by_box_averaging(tmp_path):
+    big = procedural_gradient(32)
+    write_cross(tmp_path / "cross.exr", big)
+    small = environment_cubemap(scene_with(tmp_path, cross="cross.exr", face_size=8))
+    expected = big.faces.reshape(6, 8, 4, 8, 4, 3).mean(axis=(2, 4))
+    assert small.face_size == 8
+    assert np.abs(small.faces - expected).max() < 1e-6
+    odd = environment_cubemap(scene_with(tmp_path, cross="cross.exr", face_size=12))
+    assert odd.face_size == 12 and np.isfinite(odd.faces).all()
+
+
+def test03_equirect_source_is_passed_through_for_distant_environments(tmp_path, rng):
+    equirect = rng.uniform(0.0, 1.0, (16, 32, 3)).astype(np.float32)
+    write_image(tmp_path / "sky.exr", equirect)
+    scene = scene_with(tmp_path, kind="distant", equirect="sky.exr", face_size=8)
+    assert np.array_equal(environment_equirect(scene), equirect)
+    assert environment_cubemap(scene).face_size == 8
+
+
+def test04_face_sources_unwrap_to_a_lat_long_image(tmp_path):
+    scene = scene_with(tmp_path, kind="distant", procedural="gradient", face_size=16)
+    equirect = environment_equirect(scene)
+    assert equirect.shape == (32, 64, 3)
+    cubemap = environment_cubemap(scene)
+    assert isinstance(cubemap, CubeMap)
+    # the equator column at u = 0.25 looks along +X: the centre of the +X face
+    assert np.allclose(equirect[15:17, 15:17].mean((0, 1)), cubemap.sample(np.array([1.0, 0, 0])), atol=0.05)
+
+
+@pytest.mark.slow
+def test05_sky_is_baked_from_mitsuba_sunsky(tmp_path):
+    pytest.importorskip("mitsuba")
+    scene = scene_with(tmp_path, kind="distant", procedural="sky",
+                       sky={"sun_direction": [0.0, 1.0, -1.0], "resolution": [64, 32]}, face_size=16)
+    equirect = environment_equirect(scene)
+    assert equirect.shape == (32, 64, 3) and np.isfinite(equirect).all()
+    assert equirect[:15].mean() > 0.01 and equirect[17:].max() == 0.0   # sky above, nothing below the horizon
+    sun_row, sun_col = np.unravel_index(equirect[..., 0].argmax(), equirect.shape[:2])
+    assert abs(sun_row - 31 / 4) <= 1 and abs(sun_col - 0) <= 1 or abs(sun_col - 63) <= 1   # 45 deg up, towards -Z
