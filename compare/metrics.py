@@ -50,7 +50,7 @@ from skimage.metrics import structural_similarity
 from envmap_core.image_io import linear_to_srgb
 
 __all__ = ["SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
-           "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "score"]
+           "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "score", "score_and_flip_map"]
 
 SCORED_IMAGES = "linear RGB clipped to [0, 1], then sRGB-encoded; data_range 1"
 SSIM_BORDER = 5           # px removed from the mask for masked SSIM (the SSIM window's radius)
@@ -232,7 +232,12 @@ def relmse(image_true, image_test, *, mask=None) -> float:
 # ---------------------------------------------------------------------------- all of them
 
 def score(image_true, image_test, *, mask) -> dict[str, float]:
-    """Every metric, whole image and masked.
+    """Every metric, whole image and masked: the scores of :func:`score_and_flip_map`."""
+    return score_and_flip_map(image_true, image_test, mask=mask)[0]
+
+
+def score_and_flip_map(image_true, image_test, *, mask) -> tuple[dict[str, float], np.ndarray]:
+    """Every metric, whole image and masked, and FLIP's error map.
 
     Parameters
     ----------
@@ -243,9 +248,11 @@ def score(image_true, image_test, *, mask) -> dict[str, float]:
 
     Returns
     -------
-    dict
+    scores : dict
         ``{"psnr", "ssim", "flip", "relmse", "psnr_masked", "ssim_masked", "flip_masked",
         "relmse_masked"}``, floats. FLIP and SSIM maps are computed once each.
+    flip_map : np.ndarray, float32 [H, W]
+        FLIP's error map (:func:`flip_map`), for error images.
     """
     image_true, image_test, mask = _check_pair(image_true, image_test, mask)
     full_ssim = ssim_map(image_true, image_test)
@@ -266,8 +273,8 @@ def score(image_true, image_test, *, mask) -> dict[str, float]:
               "flip": _mean(error), "relmse": _mean(relative)}
     if mask is None or not mask.any():
         scores.update({f"{name}_masked": math.nan for name in METRIC_NAMES})
-        return scores
+        return scores, error
     region = _ssim_region(mask, shape)
     scores.update({"psnr_masked": _psnr(squared[mask]), "ssim_masked": _mean(full_ssim[region]),
                    "flip_masked": _mean(error[mask]), "relmse_masked": _mean(relative[mask])})
-    return scores
+    return scores, error

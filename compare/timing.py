@@ -92,7 +92,7 @@ def time_frames(render: Callable[[], Any], *, frames: int = MIN_FRAMES) -> tuple
 
 def path_ladder(render_path: Callable[[int, int], np.ndarray], score: Callable[[np.ndarray], dict],
                 *, spp: Sequence[int] = LADDER_SPP, seed: int = 0,
-                progress: Callable[[int], None] | None = None) -> list[Rung]:
+                on_rung: Callable[[Rung, np.ndarray], None] | None = None) -> list[Rung]:
     """Render, time and score each rung of the path-tracing ladder.
 
     Parameters
@@ -106,8 +106,8 @@ def path_ladder(render_path: Callable[[int, int], np.ndarray], score: Callable[[
         The rungs, increasing.
     seed : int
         Rung k uses seed ``seed + k``; the warm-up render uses ``seed + len(spp)``.
-    progress : callable (spp) -> None, optional
-        Called after each rung.
+    on_rung : callable (rung, image) -> None, optional
+        Called after each rung with its render (to save it, to advance a progress bar).
     """
     spp = list(spp)
     if not spp or any(b <= a for a, b in zip(spp, spp[1:])) or spp[0] < 1:
@@ -119,8 +119,8 @@ def path_ladder(render_path: Callable[[int, int], np.ndarray], score: Callable[[
         image = render_path(count, seed + k)
         seconds = time.perf_counter() - start
         rungs.append(Rung(count, seconds, score(image)))
-        if progress is not None:
-            progress(count)
+        if on_rung is not None:
+            on_rung(rungs[-1], image)
     return rungs
 
 

@@ -1,0 +1,636 @@
+"""The accuracy report: every cube-map method against the ray-traced reference, with timings.
+
+Pipeline, per scene: the ground truth (Mitsuba, deterministic integrator, from the ground-truth
+cache when it is there) -> every cube-map method (and, for scenes with glass, every Fresnel mode),
+each timed (cold first frame, warm median of >= 5) and scored -> the path-tracing ladder, each rung
+timed and scored -> PNG images, error maps and charts. Then, once: the summary chart and
+``index.html``, ``metrics.json``, ``metrics.csv`` (one row per scene x method x Fresnel mode) and
+``summary.md``.
+
+Layout of ``out_dir``::
+
+    index.html  metrics.json  metrics.csv  summary.md
+    charts/summary.{png,svg}  charts/<scene>.{png,svg}
+    <scene>/reference.png  <scene>/<variant>.png  <scene>/<variant>.flip.png  <scene>/<variant>.absdiff.png
+    <scene>/<variant>.flip.figure.png (map beside its colour bar)  <scene>/{flip,absdiff}.colorbar.png
+
+Scored images follow :data:`compare.metrics.SCORED_IMAGES`. The cube-map methods render on the
+same ``ss x ss`` sub-pixel grid as the reference, so that silhouettes are antialiased alike and the
+scores measure the lookups, not aliasing; their times are those of these supersampled frames.
+Every file is written atomically. The library writes progress to stderr only (tqdm, silent when
+stderr is not a terminal) and nothing to stdout.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime
+import html
+import io
+import json
+import math
+import os
+import platform
+import sys
+from dataclasses import dataclass
+from importlib import metadata, resources
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from envmap_core.scene import Glass, Mix, Scene, dump_scene, load_scene, scene_digest, with_overrides
+
+from . import charts, errormaps, metrics, timing
+from .errors import InputError
+
+__all__ = ["ReportSettings", "FULL", "QUICK", "Backend", "default_backend", "scene_has_glass",
+           "scene_files", "write_report", "REPORT_SCHEMA"]
+
+REPORT_SCHEMA = 1
+
+
+# ---------------------------------------------------------------------------- settings
+
+@dataclass(frozen=True)
+class ReportSettings:
+    """How much work the report does; :data:`FULL` and :data:`QUICK` are the two used by the CLI."""
+    width: int | None = None                                # render width, px (None: the scene's); aspect kept
+    ss: int = 3                                             # sub-pixel grid of reference and methods
+    ladder_spp: tuple[int, ...] = timing.LADDER_SPP         # path-tracing rungs
+    frames: int = timing.MIN_FRAMES                         # warm frames per method (>= 5)
+    seed: int = 0                                           # path tracing: rung k uses seed + k
+    quick: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+FULL = ReportSettings(width=384)
+QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True)
+
+
+# ---------------------------------------------------------------------------- renderers
+
+@dataclass(frozen=True)
+class Backend:
+    """The renderers the report calls; :func:`default_backend` binds the project's own.
+
+    Tests substitute synthetic ones. Every image is linear float32 [H, W, 3].
+    """
+    methods: tuple[str, ...]                                        # cube-map method names
+    fresnel_modes: tuple[str, ...]                                  # for scenes with glass
+    render: Callable[[Scene, str, int, str], tuple[np.ndarray, np.ndarray]]  # (scene, method, ss, fresnel) -> image, mask
+    reference: Callable[[Scene, int, bool], tuple[np.ndarray, dict]]  # (scene, ss, use_cache) -> image, info
+    render_path: Callable[[Scene, int, int], np.ndarray]            # (scene, spp, seed) -> image
+    variant: Callable[[], str]                                      # the Mitsuba variant used
+
+
+def default_backend() -> Backend:
+    """The cube-map renderer (``envmap_core.render``) and the Mitsuba ground truth (``compare.groundtruth``),
+    the reference read from and written to the ground-truth cache (``compare.cache``)."""
+    from envmap_core import render as cubemap_render
+    from . import groundtruth
+
+    def render(scene, method, ss, fresnel):
+        result = cubemap_render.render(scene, method=method, ss=ss, fresnel=fresnel)
+        return result.image, result.mask
+
+    def reference(scene, ss, use_cache):
+        return _cached_reference(scene, ss, use_cache)
+
+    def render_path(scene, spp, seed):
+        return groundtruth.render(scene, integrator="path", spp=spp, seed=seed)
+
+    def variant():
+        import mitsuba as mi
+        return mi.variant() or "none"
+
+    return Backend(tuple(cubemap_render.METHODS), tuple(cubemap_render.FRESNEL_MODES), render, reference,
+                   render_path, variant)
+
+
+def _cached_reference(scene: Scene, ss: int, use_cache: bool) -> tuple[np.ndarray, dict]:
+    """The deterministic ground truth at ``ss``, through the ground-truth cache."""
+    from . import cache
+    entry = cache.render_cached(scene, use_cache=use_cache, integrator="deterministic", ss=ss)
+    return entry.image, {"integrator": "deterministic", "ss": ss, "cached": entry.hit, "seconds": entry.seconds,
+                         "max_depth": entry.settings.get("max_depth"), "variant": entry.settings.get("variant")}
+
+
+# ---------------------------------------------------------------------------- scenes
+
+def scene_files(paths: Sequence[str | os.PathLike] = (), *, scenes_dir: str | os.PathLike = "scenes") -> list[Path]:
+    """The scene files to report on: ``paths``, or every ``*.toml`` in ``scenes_dir``, sorted.
+
+    Raises
+    ------
+    InputError
+        When a path does not exist, or there are no scenes.
+    """
+    if paths:
+        files = [Path(p) for p in paths]
+        for path in files:
+            if not path.is_file():
+                raise InputError(f"{path}: no such scene file")
+        return files
+    files = sorted(Path(scenes_dir).glob("*.toml"))
+    if not files:
+        raise InputError(f"{scenes_dir}: no scene files (*.toml) found")
+    return files
+
+
+def scene_has_glass(scene: Scene) -> bool:
+    """True when an object refracts (glass, or a mix with a refraction weight): Fresnel modes matter."""
+    return any(isinstance(o.material, Glass) or (isinstance(o.material, Mix) and o.material.refraction > 0)
+               for o in scene.objects)
+
+
+def _resized(scene: Scene, width: int | None) -> Scene:
+    if width is None or width == scene.camera.resolution[0]:
+        return scene
+    old_width, old_height = scene.camera.resolution
+    height = max(1, round(old_height * width / old_width))
+    return with_overrides(scene, {"camera.resolution": [width, height]})
+
+
+def _variants(scene: Scene, backend: Backend) -> list[tuple[str, str | None]]:
+    """(method, fresnel mode or None) of every image the cube-map renderer makes for the scene."""
+    modes = backend.fresnel_modes if scene_has_glass(scene) else (None,)
+    return [(method, mode) for method in backend.methods for mode in modes]
+
+
+def _label(method: str, fresnel: str | None) -> str:
+    return method if fresnel is None else f"{method} · fresnel {fresnel}"
+
+
+def _slug(method: str, fresnel: str | None) -> str:
+    return method if fresnel is None else f"{method}.fresnel_{fresnel}"
+
+
+# ---------------------------------------------------------------------------- one scene
+
+def _report_scene(scene: Scene, out_dir: Path, settings: ReportSettings, backend: Backend, use_cache: bool,
+                  advance: Callable[[str], None]) -> dict[str, Any]:
+    """Render, time, score and save one scene; return its entry of ``metrics.json``."""
+    folder = out_dir / scene.name
+    folder.mkdir(parents=True, exist_ok=True)
+    frames_ss = settings.ss
+
+    # ground truth (cached)
+    advance(f"{scene.name}: ground truth")
+    reference, gt_info = backend.reference(scene, frames_ss, use_cache)
+    _write_png(folder / "reference.png", reference)
+
+    # every cube-map method (and Fresnel mode), timed and scored
+    entries, mask, diffs = [], None, {}
+    for method, fresnel in _variants(scene, backend):
+        advance(f"{scene.name}: {_label(method, fresnel)}")
+        timed, (image, own_mask) = timing.time_frames(
+            lambda: backend.render(scene, method, frames_ss, fresnel or "exact"), frames=settings.frames)
+        if mask is None:
+            mask = np.asarray(own_mask, bool)
+        scores, flip_map = metrics.score_and_flip_map(reference, image, mask=mask)
+        slug = _slug(method, fresnel)
+        _write_png(folder / f"{slug}.png", image)
+        diffs[slug] = (flip_map, errormaps.abs_difference(reference, image))
+        entries.append({"method": method, "fresnel": fresnel, "label": _label(method, fresnel), "slug": slug,
+                        "seconds": timed.median_s, "timing": timed.to_dict(), **scores})
+
+    # the path-tracing ladder, each rung timed and scored
+    ladder_entries = []
+
+    def keep_rung(rung: timing.Rung, image: np.ndarray):
+        slug = f"path_{rung.spp}spp"
+        _write_png(folder / f"{slug}.png", image)
+        diffs[slug] = (metrics.flip_map(reference, image), errormaps.abs_difference(reference, image))
+        ladder_entries.append({"label": f"path {rung.spp} spp", "slug": slug, **rung.to_dict()})
+        advance(f"{scene.name}: path tracing {rung.spp} spp")
+
+    rungs = timing.path_ladder(lambda spp, seed: backend.render_path(scene, spp, seed),
+                               lambda image: metrics.score(reference, image, mask=mask),
+                               spp=settings.ladder_spp, seed=settings.seed, on_rung=keep_rung)
+
+    # error maps: FLIP on its fixed 0..1 scale, |difference| on one scale per scene
+    vmax = _absdiff_scale([d for _, d in diffs.values()])
+    for slug, (flip_map, diff) in diffs.items():
+        errormaps.write_map(folder / f"{slug}.flip.png", flip_map, kind="flip")
+        errormaps.write_map(folder / f"{slug}.absdiff.png", diff, kind="absdiff", vmax=vmax)
+        errormaps.write_figure(folder / f"{slug}.flip.figure.png", flip_map, kind="flip", title=f"{scene.name}: {slug}")
+    errormaps.write_colorbar(folder / "flip.colorbar.png", kind="flip")
+    errormaps.write_colorbar(folder / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
+    _write_png(folder / "mask.png", np.repeat(mask[..., None], 3, -1).astype(np.float32))
+
+    # charts and the equal-time table
+    advance(f"{scene.name}: charts")
+    charts.plot_scene(out_dir / "charts" / scene.name, scene.name, entries, rungs)
+    equal = charts.equal_time_rows(entries, rungs)
+    width, height = scene.camera.resolution
+    return {"name": scene.name, "file": str(scene.path), "description": scene.description,
+            "digest": scene_digest(scene), "resolution": [width, height], "ss": frames_ss,
+            "glass": scene_has_glass(scene), "hdr": metrics.is_hdr(reference),
+            "reference_max": float(np.max(reference)), "mask_pixels": int(mask.sum()),
+            "absdiff_scale": vmax, "groundtruth": gt_info, "methods": entries, "ladder": ladder_entries,
+            "equal_time": equal, "toml": dump_scene(scene)}
+
+
+def _absdiff_scale(diffs: Sequence[np.ndarray]) -> float:
+    """One |difference| colour scale per scene: the 99.5th percentile over its maps, in [0.02, 1]."""
+    values = np.concatenate([d.ravel() for d in diffs]) if diffs else np.zeros(1)
+    return float(np.clip(np.percentile(values, 99.5), 0.02, 1.0))
+
+
+def _write_png(path: Path, image_linear: np.ndarray) -> None:
+    from envmap_core.image_io import write_image
+    write_image(path, image_linear)
+
+
+# ---------------------------------------------------------------------------- the whole report
+
+def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
+                 settings: ReportSettings = FULL, use_cache: bool = True, backend: Backend | None = None,
+                 progress: bool | None = None) -> Path:
+    """Write the report of ``scene_paths`` into ``out_dir``; return the path of its ``index.html``.
+
+    Parameters
+    ----------
+    scene_paths : sequence of path
+        Scene files (see :func:`scene_files`).
+    out_dir : path
+        Created if missing; files of an earlier report there are replaced.
+    settings : ReportSettings
+        :data:`FULL` or :data:`QUICK`, or your own.
+    use_cache : bool
+        Read and write the ground-truth cache (a rerun after an interruption skips the references
+        already rendered).
+    backend : Backend, optional
+        The renderers (default :func:`default_backend`).
+    progress : bool, optional
+        Show a tqdm bar on stderr; default: when stderr is a terminal.
+
+    Raises
+    ------
+    SceneError
+        For an invalid scene file (all are loaded before anything is rendered).
+    InputError
+        When ``out_dir`` cannot be created.
+    """
+    from tqdm import tqdm
+
+    if settings.frames < timing.MIN_FRAMES:
+        raise InputError(f"frames must be >= {timing.MIN_FRAMES}, got {settings.frames}")
+    scenes = [_resized(load_scene(path), settings.width) for path in scene_paths]
+    out_dir = Path(out_dir)
+    try:
+        (out_dir / "charts").mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"{out_dir}: cannot create the report folder ({error.strerror})") from None
+    backend = backend or default_backend()
+    steps = sum(2 + len(_variants(s, backend)) + len(settings.ladder_spp) for s in scenes)
+    bar = tqdm(total=steps, file=sys.stderr, unit="step", dynamic_ncols=True,
+               disable=not (sys.stderr.isatty() if progress is None else progress))
+    started = datetime.datetime.now(datetime.timezone.utc)
+
+    def advance(what: str):
+        bar.set_description_str(what[:48])
+        bar.update(1)
+
+    try:
+        results = [_report_scene(scene, out_dir, settings, backend, use_cache, advance) for scene in scenes]
+    finally:
+        bar.close()
+    charts.plot_summary(out_dir / "charts" / "summary",
+                        {r["name"]: (r["methods"], _rungs(r)) for r in results})
+    document = {"schema": REPORT_SCHEMA, "generated": started.isoformat(timespec="seconds"),
+                "seconds": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
+                "settings": settings.to_dict(), "scored_images": metrics.SCORED_IMAGES,
+                "system": _system(backend), "checks": _checks(results), "scenes": results}
+    _write_text(out_dir / "metrics.json", json.dumps(_json_safe(document), indent=1, allow_nan=False) + "\n")
+    _write_text(out_dir / "metrics.csv", _csv(results))
+    _write_text(out_dir / "summary.md", _summary_markdown(document))
+    _write_text(out_dir / "index.html", _html(document))
+    return out_dir / "index.html"
+
+
+def _rungs(result: dict) -> list[timing.Rung]:
+    names = [f"{m}_masked" for m in metrics.METRIC_NAMES] + list(metrics.METRIC_NAMES)
+    return [timing.Rung(r["spp"], r["seconds"], {k: r[k] for k in names}) for r in result["ladder"]]
+
+
+def _write_text(path: Path, text: str) -> None:
+    def write(temporary):
+        with open(temporary, "w", encoding="utf-8", newline="") as file:
+            file.write(text)
+    errormaps.write_atomic(path, write)
+
+
+def _json_safe(value):
+    """NaN and ±Inf (empty masks, identical images) as null: JSON has no such numbers."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+# ---------------------------------------------------------------------------- system
+
+def _system(backend: Backend) -> dict[str, Any]:
+    versions = {}
+    for package in ("mitsuba", "drjit", "numpy", "scikit-image", "flip-evaluator", "matplotlib"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return {"versions": versions, "python": platform.python_version(), "cpu": _cpu_name(),
+            "cpu_count": os.cpu_count(), "platform": platform.platform(), "variant": backend.variant()}
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as file:
+            for line in file:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+# ---------------------------------------------------------------------------- headline checks
+
+def _find(result: dict, method: str, fresnel: str | None = None) -> dict | None:
+    for entry in result["methods"]:
+        if entry["method"] == method and (fresnel is None or entry["fresnel"] == fresnel):
+            return entry
+    return None
+
+
+def _checks(results: Sequence[dict]) -> list[dict[str, Any]]:
+    """The issue's expectations, each against the measured masked PSNR, for the scenes present.
+
+    Thresholds (ours): "far worse" = at least 3 dB lower; "close" = at least 30 dB; "far from the
+    truth" = below 30 dB; "narrows the gap" = higher with Fresnel than without.
+    """
+    by_name = {r["name"]: r for r in results}
+    checks = []
+
+    def add(claim, holds, measured):
+        checks.append({"claim": claim, "holds": bool(holds), "measured": measured})
+
+    def p(entry):
+        return entry["psnr_masked"] if entry and entry["psnr_masked"] is not None else math.nan
+
+    if "flat_mirror" in by_name:
+        r = by_name["flat_mirror"]
+        a, b = p(_find(r, "constant_eye")), p(_find(r, "per_pixel_eye"))
+        add("flat_mirror: constant_eye is far worse (>= 3 dB) than per_pixel_eye", b - a >= 3,
+            f"masked PSNR {a:.2f} vs {b:.2f} dB")
+    if "room_offset" in by_name:
+        r = by_name["room_offset"]
+        a, b = p(_find(r, "box_projected")), p(_find(r, "per_pixel_eye"))
+        add("room_offset: box_projected beats per_pixel_eye", a > b, f"masked PSNR {a:.2f} vs {b:.2f} dB")
+    if "glass_sphere" in by_name:
+        r = by_name["glass_sphere"]
+        none, exact = p(_find(r, "per_pixel_eye", "none")), p(_find(r, "per_pixel_eye", "exact"))
+        best = max((p(e) for e in r["methods"]), default=math.nan)
+        add("glass_sphere: single-interface refraction is far (< 30 dB) from the two-interface truth", best < 30,
+            f"best masked PSNR of any method {best:.2f} dB")
+        add("glass_sphere: Fresnel narrows the gap (per_pixel_eye, exact vs none)", exact > none,
+            f"masked PSNR {exact:.2f} vs {none:.2f} dB")
+    if "sphere_distant" in by_name:
+        r = by_name["sphere_distant"]
+        worst = min((p(e) for e in r["methods"]), default=math.nan)
+        add("sphere_distant: every lookup is close (>= 30 dB) to the reference", worst >= 30,
+            f"worst masked PSNR {worst:.2f} dB")
+    return checks
+
+
+# ---------------------------------------------------------------------------- CSV and Markdown
+
+_CSV_SCORES = [f"{name}{suffix}" for name in metrics.METRIC_NAMES for suffix in ("", "_masked")]
+
+
+def _csv(results: Sequence[dict]) -> str:
+    """One row per scene x method x Fresnel mode."""
+    buffer = io.StringIO()
+    columns = ["scene", "method", "fresnel", "width", "height", "ss", "median_s", "cold_s", "frames",
+               *_CSV_SCORES, "equal_time_path_psnr_masked", "equal_time_path_spp", "equal_time_bound",
+               "equal_psnr_path_seconds", "groundtruth_integrator"]
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
+    writer.writeheader()
+    for r in results:
+        for entry, equal in zip(r["methods"], r["equal_time"]):
+            writer.writerow({"scene": r["name"], "method": entry["method"], "fresnel": entry["fresnel"] or "",
+                             "width": r["resolution"][0], "height": r["resolution"][1], "ss": r["ss"],
+                             "median_s": entry["timing"]["median_s"], "cold_s": entry["timing"]["cold_s"],
+                             "frames": entry["timing"]["frames"],
+                             **{k: _csv_number(entry[k]) for k in _CSV_SCORES},
+                             "equal_time_path_psnr_masked": _csv_number(equal["path_psnr_masked"]),
+                             "equal_time_path_spp": _csv_number(equal["path_spp"]),
+                             "equal_time_bound": equal["bound"] or "",
+                             "equal_psnr_path_seconds": _csv_number(equal["equal_psnr_seconds"]),
+                             "groundtruth_integrator": r["groundtruth"]["integrator"]})
+    return buffer.getvalue()
+
+
+def _csv_number(value) -> str:
+    if value is None:
+        return ""
+    return repr(float(value)) if math.isfinite(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else "nan"
+
+
+def _f(value, digits=2) -> str:
+    return "–" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _ms(seconds) -> str:
+    return "–" if seconds is None else f"{seconds * 1e3:.1f} ms" if seconds < 1 else f"{seconds:.2f} s"
+
+
+def _summary_markdown(document: dict) -> str:
+    settings, system = document["settings"], document["system"]
+    lines = ["# envmap-compare accuracy report", "",
+             f"Generated {document['generated']} in {document['seconds']:.0f} s"
+             f"{' (--quick)' if settings['quick'] else ''}; Mitsuba {system['versions']['mitsuba']} "
+             f"({system['variant']}), {system['cpu']} x {system['cpu_count']}.", "",
+             f"Scored images: {document['scored_images']}. Masked = inside the object mask "
+             f"(SSIM: mask eroded by {metrics.SSIM_BORDER} px). Times: warm median of {settings['frames']} frames "
+             f"at {settings['ss']}x{settings['ss']} sub-pixel samples.", ""]
+    if document["checks"]:
+        lines += ["## Headline checks", ""]
+        lines += [f"- {'✅' if c['holds'] else '❌'} {c['claim']}: {c['measured']}" for c in document["checks"]]
+        lines.append("")
+    for r in document["scenes"]:
+        gt = r["groundtruth"]
+        gt_time = "cached" if gt["cached"] else _ms(gt["seconds"])
+        lines += [f"## {r['name']}", "",
+                  f"{r['resolution'][0]}x{r['resolution'][1]}, reference: {gt['integrator']} ss {gt['ss']} ({gt_time})"
+                  + (f"; HDR (max {r['reference_max']:.3g}): read relMSE" if r["hdr"] else ""), "",
+                  "| method | time | PSNR | PSNR masked | SSIM masked | FLIP masked | relMSE masked |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for e in r["methods"] + r["ladder"]:
+            lines.append(f"| {e['label']} | {_ms(e['seconds'])} | {_f(e['psnr'])} | {_f(e['psnr_masked'])} "
+                         f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} | {_f(e['relmse_masked'], 4)} |")
+        lines += ["", "Equal time:", "", charts.equal_time_markdown(r["equal_time"])]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- HTML
+
+def _template(name: str) -> str:
+    return resources.files("compare").joinpath("templates", name).read_text(encoding="utf-8")
+
+
+def _e(text) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _html(document: dict) -> str:
+    """The static page: inline CSS and JS, images referenced by relative path."""
+    body = [_html_header(document)]
+    body += [_html_scene(r) for r in document["scenes"]]
+    body.append(_html_footer(document))
+    viewer_data = {r["name"]: {"items": _viewer_items(r), "width": r["resolution"][0], "height": r["resolution"][1]}
+                   for r in document["scenes"]}
+    data = json.dumps(_json_safe(viewer_data)).replace("</", "<\\/")
+    page = _template("index.html")
+    for key, value in (("{{style}}", _template("report.css")), ("{{script}}", _template("report.js")),
+                       ("{{data}}", data), ("{{body}}", "\n".join(body)),
+                       ("{{title}}", _e(f"envmap-compare report ({len(document['scenes'])} scenes)"))):
+        page = page.replace(key, value)
+    return page
+
+
+def _viewer_items(result: dict) -> list[dict]:
+    name = result["name"]
+    items = [{"label": "reference (Mitsuba)", "src": f"{name}/reference.png", "flip": None, "absdiff": None,
+              "kind": "reference"}]
+    for e in result["methods"]:
+        items.append({"label": e["label"], "src": f"{name}/{e['slug']}.png", "flip": f"{name}/{e['slug']}.flip.png",
+                      "absdiff": f"{name}/{e['slug']}.absdiff.png", "kind": "method",
+                      "psnr_masked": e["psnr_masked"], "flip_masked": e["flip_masked"]})
+    for e in result["ladder"]:
+        items.append({"label": e["label"], "src": f"{name}/{e['slug']}.png", "flip": f"{name}/{e['slug']}.flip.png",
+                      "absdiff": f"{name}/{e['slug']}.absdiff.png", "kind": "path",
+                      "psnr_masked": e["psnr_masked"], "flip_masked": e["flip_masked"]})
+    return items
+
+
+def _html_header(document: dict) -> str:
+    settings = document["settings"]
+    checks = "".join(f"<li class=\"{'ok' if c['holds'] else 'bad'}\">{'✔' if c['holds'] else '✘'} "
+                     f"{_e(c['claim'])}: {_e(c['measured'])}</li>" for c in document["checks"])
+    nav = " · ".join(f"<a href=\"#scene-{_e(r['name'])}\">{_e(r['name'])}</a>" for r in document["scenes"])
+    return f"""<header>
+<h1>How far is cube-map environment mapping from ray tracing?</h1>
+<p class="lede">Each cube-map method of <code>envmap_core</code> against a Mitsuba 3 reference, with its time per
+frame, and the path tracer's accuracy at 1 to {settings['ladder_spp'][-1]} samples per pixel for comparison.
+{'<strong>Quick report</strong> (small resolution, fewer path-tracing rungs): for CI, not for numbers.' if settings['quick'] else ''}</p>
+<nav>Scenes: {nav} · <a href="#charts">charts</a> · <a href="#system">system</a> ·
+<a href="metrics.json">metrics.json</a> · <a href="metrics.csv">metrics.csv</a> · <a href="summary.md">summary.md</a></nav>
+<details class="howto" open><summary>How to read this page</summary>
+<ul>
+<li><b>Viewer</b>: the left panel shows the selected image; the middle and right panels its FLIP error and its
+absolute difference against the reference. Select with the buttons, the slider, the keys <kbd>1</kbd>–<kbd>9</kbd>
+or <kbd>←</kbd>/<kbd>→</kbd> (keys act on the scene under the mouse, or the last one used). Hold <kbd>Space</kbd>
+to see the reference in the left panel. Zoom with the buttons or <kbd>+</kbd>/<kbd>−</kbd>: pixels stay square.</li>
+<li><b>Exposure</b> scales the displayed 8-bit sRGB pictures by 2<sup>EV/2.2</sup> (a CSS filter), which
+approximates a linear exposure change; values above 1 were clipped when the PNG was written and stay clipped.</li>
+<li><b>Scores</b> are on {_e(document['scored_images'])}. <i>masked</i> = inside the object mask (SSIM: the mask
+eroded by {metrics.SSIM_BORDER} px). PSNR and SSIM: higher is better; FLIP and relMSE (linear, unclipped; the one
+to read for HDR scenes): lower is better. Times: warm median of {settings['frames']} frames after a cold first
+frame, all at {settings['ss']}×{settings['ss']} sub-pixel samples like the reference.</li>
+</ul></details>
+{f'<section class="checks"><h2>Headline checks</h2><ul>{checks}</ul></section>' if checks else ''}
+</header>"""
+
+
+def _metric_cells(entry: dict) -> str:
+    cells = [_ms(entry["seconds"])]
+    for name, digits in (("psnr", 2), ("ssim", 4), ("flip", 4), ("relmse", 4)):
+        cells += [_f(entry[name], digits), _f(entry[f"{name}_masked"], digits)]
+    return "".join(f"<td>{c}</td>" for c in cells)
+
+
+def _equal_row(q: dict) -> str:
+    above = "≥ " if q["bound"] == "above" else ""
+    if q["bound"] == "below":
+        path_psnr, path_spp = "faster than 1 spp", "–"
+    else:
+        path_psnr = above + _f(q["path_psnr_masked"])
+        path_spp = "–" if q["path_spp"] is None else f"{above}{q['path_spp']:.0f}"
+    needed = {"above": "more than the ladder", "below": "≤ " + _ms(q["equal_psnr_seconds"])}.get(
+        q["equal_psnr_bound"], _ms(q["equal_psnr_seconds"]))
+    return (f"<tr><th scope=\"row\">{_e(q['label'])}</th><td>{_ms(q['seconds'])}</td><td>{_f(q['psnr_masked'])}</td>"
+            f"<td>{path_psnr}</td><td>{path_spp}</td><td>{needed}</td></tr>")
+
+
+def _html_scene(result: dict) -> str:
+    name = _e(result["name"])
+    gt = result["groundtruth"]
+    rows = []
+    for index, entry in enumerate(result["methods"] + result["ladder"], start=1):
+        cold = entry.get("timing", {}).get("cold_s")
+        rows.append(f"<tr data-index=\"{index}\"><th scope=\"row\">{_e(entry['label'])}</th>{_metric_cells(entry)}"
+                    f"<td>{_ms(cold) if cold is not None else '–'}</td></tr>")
+    equal_rows = "".join(_equal_row(q) for q in result["equal_time"])
+    gt_time = "read from the cache" if gt["cached"] else f"rendered in {_ms(gt['seconds'])}"
+    hdr = (f"<p class=\"note\">HDR reference (maximum {result['reference_max']:.3g}): values above 1 clip in the "
+           f"scored images, so PSNR, SSIM and FLIP miss errors in the highlights: read relMSE.</p>" if result["hdr"] else "")
+    return f"""<section class="scene" id="scene-{name}" data-scene="{name}">
+<h2>{name}</h2>
+<p class="description">{_e(result['description'])}</p>
+<p class="meta">{result['resolution'][0]}×{result['resolution'][1]} px, {result['ss']}×{result['ss']} sub-pixel samples;
+reference: Mitsuba, {_e(gt['integrator'])} integrator, {gt_time}; object mask: {result['mask_pixels']} px.</p>{hdr}
+<div class="viewer" tabindex="0">
+  <div class="controls">
+    <div class="buttons" role="tablist"></div>
+    <label>image <input type="range" class="slider" min="0" max="0" value="0"></label>
+    <span class="zoom">zoom <button data-zoom="1">1×</button><button data-zoom="2">2×</button><button data-zoom="4">4×</button><button data-zoom="8">8×</button></span>
+    <label>exposure <input type="range" class="exposure" min="-4" max="4" step="0.5" value="0"> <output class="ev">0 EV</output></label>
+  </div>
+  <div class="panels">
+    <figure><div class="frame"><img class="main" alt="selected image" src="{name}/reference.png"></div>
+      <figcaption class="caption main-caption">reference</figcaption></figure>
+    <figure><div class="frame"><img class="flip" alt="FLIP error map"></div>
+      <figcaption>FLIP error <img class="bar" alt="FLIP colour bar" src="{name}/flip.colorbar.png"></figcaption></figure>
+    <figure><div class="frame"><img class="absdiff" alt="absolute difference map"></div>
+      <figcaption>|difference| <img class="bar" alt="difference colour bar" src="{name}/absdiff.colorbar.png"></figcaption></figure>
+  </div>
+</div>
+<h3>Metrics against the reference</h3>
+<table class="metrics"><thead><tr><th rowspan="2">image</th><th rowspan="2">time (warm median)</th>
+<th colspan="2">PSNR (dB) ↑</th><th colspan="2">SSIM ↑</th><th colspan="2">FLIP ↓</th><th colspan="2">relMSE ↓</th>
+<th rowspan="2">cold first frame</th></tr>
+<tr><th>whole</th><th>masked</th><th>whole</th><th>masked</th><th>whole</th><th>masked</th><th>whole</th><th>masked</th></tr></thead>
+<tbody>{''.join(rows)}</tbody></table>
+<p class="note">Click a row to show its image. Path-tracing rows: one render each, timed after a warm-up render.</p>
+<h3>Equal time: what path tracing reaches in the time each method takes</h3>
+<table class="equal"><thead><tr><th>method</th><th>time</th><th>masked PSNR</th><th>path tracing, same time: masked PSNR</th>
+<th>spp</th><th>path-tracing time for the method's PSNR</th></tr></thead><tbody>{equal_rows}</tbody></table>
+<p class="note">Interpolated on the ladder in log time; “≥” past the ladder's last rung.</p>
+<figure class="chart"><img src="charts/{name}.png" alt="accuracy against time, {name}">
+<figcaption>Masked PSNR and FLIP against time (<a href="charts/{name}.svg">SVG</a>).</figcaption></figure>
+<details><summary>Resolved scene (TOML, digest <code>{_e(result['digest'][:12])}</code>)</summary><pre class="toml">{_e(result['toml'])}</pre></details>
+</section>"""
+
+
+def _html_footer(document: dict) -> str:
+    system = document["system"]
+    versions = "".join(f"<tr><th scope=\"row\">{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in system["versions"].items())
+    return f"""<section id="charts"><h2>All scenes</h2>
+<figure class="chart"><img src="charts/summary.png" alt="accuracy against time, all scenes">
+<figcaption>Every scene: colour = scene, marker = method; curves = path tracing (<a href="charts/summary.svg">SVG</a>).</figcaption></figure>
+</section>
+<section id="system"><h2>System</h2>
+<table class="system"><tbody>{versions}
+<tr><th scope="row">Mitsuba variant</th><td>{_e(system['variant'])}</td></tr>
+<tr><th scope="row">CPU</th><td>{_e(system['cpu'])} ({system['cpu_count']} logical cores)</td></tr>
+<tr><th scope="row">Python</th><td>{_e(system['python'])}, {_e(system['platform'])}</td></tr>
+<tr><th scope="row">generated</th><td>{_e(document['generated'])}, in {document['seconds']:.0f} s</td></tr>
+</tbody></table></section>
+<pre id="selftest" hidden></pre>"""

@@ -1,0 +1,204 @@
+// envmap-compare report viewer: image switching (buttons, slider, keys), zoom, exposure.
+// Static and offline: the data are the JSON in <script id="report-data">, the images PNG files
+// beside the page. With the URL hash #selftest the page checks itself and writes JSON into
+// <pre id="selftest"> (used by the browser test).
+(function () {
+  "use strict";
+
+  var data = JSON.parse(document.getElementById("report-data").textContent);
+  var viewers = [];
+  var active = null;
+
+  // ---------------------------------------------------------------- one viewer per scene
+  function Viewer(section) {
+    var scene = section.getAttribute("data-scene");
+    var self = this;
+    this.section = section;
+    this.root = section.querySelector(".viewer");
+    this.items = data[scene].items;
+    this.width = data[scene].width;
+    this.index = 0;
+    this.holding = false;
+    this.main = this.root.querySelector("img.main");
+    this.flip = this.root.querySelector("img.flip");
+    this.absdiff = this.root.querySelector("img.absdiff");
+    this.caption = this.root.querySelector(".main-caption");
+    this.slider = this.root.querySelector(".slider");
+    this.exposure = this.root.querySelector(".exposure");
+    this.ev = this.root.querySelector(".ev");
+    this.rows = section.querySelectorAll("table.metrics tbody tr");
+    this.frames = this.root.querySelectorAll(".frame");
+    this.buttons = [];
+
+    var box = this.root.querySelector(".buttons");
+    this.items.forEach(function (item, i) {
+      var button = document.createElement("button");
+      button.type = "button";
+      button.className = item.kind;
+      button.innerHTML = (i < 9 ? '<span class="key">' + (i + 1) + "</span>" : "") + escapeHtml(item.label);
+      button.title = item.label + (i < 9 ? " (key " + (i + 1) + ")" : "");
+      button.addEventListener("click", function () { self.activate(); self.show(i); });
+      box.appendChild(button);
+      self.buttons.push(button);
+      new Image().src = item.src;          // preload: switching is instant
+    });
+    this.slider.max = String(this.items.length - 1);
+    this.slider.addEventListener("input", function () { self.activate(); self.show(Number(self.slider.value)); });
+    this.exposure.addEventListener("input", function () { self.activate(); self.setExposure(Number(self.exposure.value)); });
+    this.root.querySelectorAll("[data-zoom]").forEach(function (button) {
+      button.addEventListener("click", function () { self.activate(); self.setZoom(Number(button.getAttribute("data-zoom"))); });
+    });
+    Array.prototype.forEach.call(this.rows, function (row) {
+      row.addEventListener("click", function () { self.activate(); self.show(Number(row.getAttribute("data-index"))); });
+    });
+    // scroll the three panels together when zoomed in
+    Array.prototype.forEach.call(this.frames, function (frame) {
+      frame.addEventListener("scroll", function () {
+        Array.prototype.forEach.call(self.frames, function (other) {
+          if (other !== frame) { other.scrollLeft = frame.scrollLeft; other.scrollTop = frame.scrollTop; }
+        });
+      });
+    });
+    section.addEventListener("mouseenter", function () { self.activate(); });
+    this.root.addEventListener("focusin", function () { self.activate(); });
+    this.setZoom(Math.max(1, Math.floor(360 / Math.max(1, this.width))));
+    this.show(0);
+  }
+
+  Viewer.prototype.activate = function () {
+    if (active && active !== this) { active.root.classList.remove("active"); }
+    active = this;
+    this.root.classList.add("active");
+  };
+
+  Viewer.prototype.show = function (i) {
+    var n = this.items.length;
+    i = ((i % n) + n) % n;
+    this.index = i;
+    var item = this.items[i];
+    this.main.src = this.holding ? this.items[0].src : item.src;
+    this.main.alt = item.label;
+    setMap(this.flip, item.flip);
+    setMap(this.absdiff, item.absdiff);
+    var scores = item.kind === "reference" ? "" :
+      " — masked PSNR " + fixed(item.psnr_masked, 2) + " dB, masked FLIP " + fixed(item.flip_masked, 4);
+    this.caption.textContent = (i + 1) + "/" + n + ": " + item.label + scores;
+    this.slider.value = String(i);
+    this.buttons.forEach(function (button, k) { button.classList.toggle("selected", k === i); });
+    Array.prototype.forEach.call(this.rows, function (row) {
+      row.classList.toggle("selected", Number(row.getAttribute("data-index")) === i);
+    });
+  };
+
+  Viewer.prototype.setZoom = function (zoom) {
+    this.zoom = Math.min(32, Math.max(1, Math.round(zoom)));
+    var width = this.width * this.zoom + "px";
+    [this.main, this.flip, this.absdiff].forEach(function (img) { img.style.width = width; });
+    var z = this.zoom;
+    this.root.querySelectorAll("[data-zoom]").forEach(function (button) {
+      button.classList.toggle("selected", Number(button.getAttribute("data-zoom")) === z);
+    });
+  };
+
+  Viewer.prototype.setExposure = function (ev) {
+    // an approximate linear exposure on the 8-bit sRGB picture: sRGB ~ linear^(1/2.2)
+    this.main.style.filter = ev === 0 ? "" : "brightness(" + Math.pow(2, ev / 2.2).toFixed(4) + ")";
+    this.ev.textContent = (ev > 0 ? "+" : "") + ev + " EV";
+    this.exposure.value = String(ev);
+  };
+
+  Viewer.prototype.hold = function (on) {
+    this.holding = on;
+    this.show(this.index);
+    if (on) { this.caption.textContent = "holding Space: reference"; }
+  };
+
+  function setMap(img, src) {
+    if (src) { img.src = src; img.classList.remove("none"); }
+    else { img.removeAttribute("src"); img.classList.add("none"); }
+  }
+
+  function fixed(value, digits) {
+    return value === null || value === undefined ? "–" : Number(value).toFixed(digits);
+  }
+
+  function escapeHtml(text) {
+    return String(text).replace(/[&<>"']/g, function (c) {
+      return { "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c];
+    });
+  }
+
+  // ---------------------------------------------------------------- keys
+  function onKey(event) {
+    var target = event.target;
+    if (!active || event.ctrlKey || event.metaKey || event.altKey) { return; }
+    if (target && (target.tagName === "INPUT" || target.tagName === "TEXTAREA")) { return; }
+    var key = event.key;
+    if (key >= "1" && key <= "9" && Number(key) <= active.items.length) { active.show(Number(key) - 1); }
+    else if (key === "ArrowRight") { active.show(active.index + 1); }
+    else if (key === "ArrowLeft") { active.show(active.index - 1); }
+    else if (key === "+" || key === "=") { active.setZoom(active.zoom * 2); }
+    else if (key === "-" || key === "_") { active.setZoom(active.zoom / 2); }
+    else if (key === " " && event.type === "keydown") { if (!active.holding) { active.hold(true); } }
+    else { return; }
+    event.preventDefault();
+  }
+  document.addEventListener("keydown", onKey);
+  document.addEventListener("keyup", function (event) {
+    if (event.key === " " && active && active.holding) { active.hold(false); event.preventDefault(); }
+  });
+
+  document.querySelectorAll("section.scene").forEach(function (section) { viewers.push(new Viewer(section)); });
+  if (viewers.length) { viewers[0].activate(); }
+
+  // ---------------------------------------------------------------- #selftest
+  function loadImage(src) {
+    return new Promise(function (resolve) {
+      var img = new Image();
+      img.onload = function () { resolve({ src: src, width: img.naturalWidth }); };
+      img.onerror = function () { resolve({ src: src, width: 0 }); };
+      img.src = src;
+    });
+  }
+
+  function selftest() {
+    var sources = {};
+    document.querySelectorAll("img[src]").forEach(function (img) { sources[img.getAttribute("src")] = true; });
+    Object.keys(data).forEach(function (scene) {
+      data[scene].items.forEach(function (item) {
+        [item.src, item.flip, item.absdiff].forEach(function (src) { if (src) { sources[src] = true; } });
+      });
+    });
+    var result = { images: 0, broken: [], in_page: 0, in_page_broken: [], switched: false, before: null, after: null,
+                   after_loaded: false, viewers: viewers.length };
+    document.querySelectorAll("img[src]").forEach(function (img) {
+      result.in_page += 1;
+      if (!(img.complete && img.naturalWidth > 0)) { result.in_page_broken.push(img.getAttribute("src")); }
+    });
+    return Promise.all(Object.keys(sources).map(loadImage)).then(function (loaded) {
+      result.images = loaded.length;
+      result.broken = loaded.filter(function (r) { return !(r.width > 0); }).map(function (r) { return r.src; });
+      if (!viewers.length) { return result; }
+      var viewer = viewers[0];
+      viewer.activate();
+      result.before = viewer.main.getAttribute("src");
+      document.dispatchEvent(new KeyboardEvent("keydown", { key: "ArrowRight", bubbles: true }));
+      result.after = viewer.main.getAttribute("src");
+      result.switched = result.before !== result.after;
+      return new Promise(function (resolve) {
+        var done = function () { result.after_loaded = viewer.main.naturalWidth > 0; resolve(result); };
+        if (viewer.main.complete) { done(); } else { viewer.main.onload = done; viewer.main.onerror = done; }
+      });
+    }).then(function (result) {
+      var pre = document.getElementById("selftest");
+      pre.textContent = JSON.stringify(result);
+      pre.hidden = false;
+      pre.setAttribute("data-done", "1");
+    });
+  }
+
+  if (location.hash === "#selftest") {
+    if (document.readyState === "complete") { selftest(); }
+    else { window.addEventListener("load", selftest); }
+  }
+})();

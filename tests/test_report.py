@@ -1,0 +1,228 @@
+"""The report pipeline on synthetic renderers (fast), and end to end on the real ones (slow)."""
+
+import csv
+import json
+import math
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from compare import report
+from compare.errors import InputError
+from envmap_core.scene import SceneError
+
+MIRROR = """schema = 1
+description = "a synthetic test scene"
+[camera]
+resolution = [64, 48]
+[environment]
+kind = "distant"
+procedural = "grid"
+face_size = 16
+[[objects]]
+name = "ball"
+shape = "sphere"
+material = { type = "%s" }
+"""
+
+TINY = report.ReportSettings(width=32, ss=1, ladder_spp=(1, 4, 16), quick=True)
+
+
+def _write_scenes(folder: Path) -> list[Path]:
+    paths = []
+    for name, material in (("mirror_ball", "mirror"), ("glass_ball", "glass")):
+        path = folder / f"{name}.toml"
+        path.write_text(MIRROR % material)
+        paths.append(path)
+    return paths
+
+
+class FakeBackend:
+    """Synthetic renderers: the reference is a seeded pattern; each method adds its own error."""
+
+    def __init__(self):
+        self.calls = {"reference": 0, "render": 0, "path": 0}
+
+    def _reference(self, scene):
+        width, height = scene.camera.resolution
+        y, x = np.mgrid[0:height, 0:width] / max(width, height)
+        image = np.stack([x, y, 0.5 * (x + y)], -1) * 0.9
+        return image.astype(np.float32)
+
+    def _mask(self, scene):
+        width, height = scene.camera.resolution
+        y, x = np.mgrid[0:height, 0:width]
+        return (x - width / 2) ** 2 + (y - height / 2) ** 2 < (0.4 * height) ** 2
+
+    def backend(self) -> report.Backend:
+        offsets = {"constant_eye": 0.2, "per_pixel_eye": 0.02, "box_projected": 0.05}
+        fresnel = {"none": 0.1, "schlick": 0.01, "exact": 0.0}
+
+        def render(scene, method, ss, mode):
+            self.calls["render"] += 1
+            image = self._reference(scene) + offsets[method] + fresnel[mode]
+            return image.astype(np.float32), self._mask(scene)
+
+        def reference(scene, ss, use_cache):
+            self.calls["reference"] += 1
+            return self._reference(scene), {"integrator": "synthetic", "ss": ss, "cached": False, "seconds": 0.5}
+
+        def render_path(scene, spp, seed):
+            self.calls["path"] += 1
+            noise = np.random.default_rng(seed).normal(0, 0.3 / math.sqrt(spp), self._reference(scene).shape)
+            return (self._reference(scene) + noise).astype(np.float32)
+
+        return report.Backend(tuple(offsets), tuple(fresnel), render, reference, render_path, lambda: "synthetic")
+
+
+class _Links(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.links, self.ids = [], []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        for key in ("src", "href"):
+            if attrs.get(key):
+                self.links.append(attrs[key])
+        if "id" in attrs:
+            self.ids.append(attrs["id"])
+
+
+@pytest.fixture(scope="module")
+def synthetic_report(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("report")
+    fake = FakeBackend()
+    index = report.write_report(_write_scenes(folder), folder / "out", settings=TINY, backend=fake.backend(),
+                                progress=False)
+    return index, fake
+
+
+def test01_files_are_written(synthetic_report):
+    index, _ = synthetic_report
+    out = index.parent
+    assert index.name == "index.html"
+    for name in ("metrics.json", "metrics.csv", "summary.md", "charts/summary.png", "charts/summary.svg",
+                 "charts/mirror_ball.png", "charts/glass_ball.svg", "mirror_ball/reference.png",
+                 "mirror_ball/per_pixel_eye.png", "mirror_ball/per_pixel_eye.flip.png",
+                 "mirror_ball/per_pixel_eye.absdiff.png", "mirror_ball/per_pixel_eye.flip.figure.png",
+                 "mirror_ball/flip.colorbar.png", "mirror_ball/absdiff.colorbar.png",
+                 "mirror_ball/path_16spp.png", "glass_ball/box_projected.fresnel_schlick.png"):
+        assert (out / name).is_file(), name
+    # atomic writes leave no temporary files behind
+    assert not [p for p in out.rglob(".*")]
+
+
+def test02_page_is_offline_and_complete(synthetic_report):
+    index, _ = synthetic_report
+    text = index.read_text()
+    parser = _Links()
+    parser.feed(text)
+    assert not [link for link in parser.links if re.match(r"(https?:)?//", link)], "no network resources"
+    local = [link for link in parser.links if not link.startswith("#")]
+    missing = [link for link in local if not (index.parent / link).is_file()]
+    assert not missing
+    assert "selftest" in parser.ids and "report-data" in parser.ids
+    # the data of the viewer reference files that exist, too
+    data = json.loads(re.search(r'<script id="report-data" type="application/json">(.*?)</script>', text, re.S).group(1))
+    sources = [item[key] for scene in data.values() for item in scene["items"]
+               for key in ("src", "flip", "absdiff") if item[key]]
+    assert sources and all((index.parent / src).is_file() for src in sources)
+    assert len(data["mirror_ball"]["items"]) == 1 + 3 + 3       # reference, 3 methods, 3 rungs
+    assert len(data["glass_ball"]["items"]) == 1 + 9 + 3        # ... 3 methods x 3 Fresnel modes
+    # the resolved scene, the versions and the convention are on the page
+    assert 'procedural = &quot;grid&quot;' in text and "mitsuba" in text and "sRGB-encoded" in text
+    assert "image-rendering: pixelated" in text
+
+
+def test03_metrics_json_and_csv(synthetic_report):
+    index, fake = synthetic_report
+    out = index.parent
+    document = json.loads((out / "metrics.json").read_text(),
+                          parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}"))
+    assert document["schema"] == report.REPORT_SCHEMA and document["system"]["variant"] == "synthetic"
+    assert set(document["system"]["versions"]) >= {"mitsuba", "drjit", "numpy", "scikit-image"}
+    mirror, glass = document["scenes"]
+    assert [m["method"] for m in mirror["methods"]] == ["constant_eye", "per_pixel_eye", "box_projected"]
+    assert [m["fresnel"] for m in glass["methods"][:3]] == ["none", "schlick", "exact"]
+    assert [r["spp"] for r in mirror["ladder"]] == [1, 4, 16]
+    assert mirror["resolution"] == [32, 24] and mirror["methods"][0]["timing"]["frames"] >= 5
+    # the synthetic offsets order the methods: 0.02 < 0.05 < 0.2
+    psnr = {m["method"]: m["psnr_masked"] for m in mirror["methods"]}
+    assert psnr["per_pixel_eye"] > psnr["box_projected"] > psnr["constant_eye"]
+    rows = list(csv.DictReader((out / "metrics.csv").read_text().splitlines()))
+    assert len(rows) == 3 + 9                                    # one per scene x method (x Fresnel mode)
+    assert {r["scene"] for r in rows} == {"mirror_ball", "glass_ball"}
+    assert float(rows[1]["psnr_masked"]) == pytest.approx(psnr["per_pixel_eye"])
+    # renders: 1 reference per scene; 6 frames per method; warm-up + one per rung
+    assert fake.calls == {"reference": 2, "render": 12 * 6, "path": 2 * 4}
+
+
+def test04_summary_markdown(synthetic_report):
+    text = (synthetic_report[0].parent / "summary.md").read_text()
+    assert text.startswith("# envmap-compare accuracy report")
+    assert "## mirror_ball" in text and "## glass_ball" in text
+    assert "| per_pixel_eye |" in text and "| glass_ball" not in text
+    assert "path tracing in that time" in text
+
+
+def test05_bad_scene_fails_before_rendering(tmp_path):
+    fake = FakeBackend()
+    good, _ = _write_scenes(tmp_path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text((MIRROR % "mirror").replace("face_size", "face_sise"))
+    with pytest.raises(SceneError, match="face_sise"):
+        report.write_report([good, bad], tmp_path / "out", settings=TINY, backend=fake.backend(), progress=False)
+    assert fake.calls == {"reference": 0, "render": 0, "path": 0}
+
+
+def test06_scene_files(tmp_path):
+    with pytest.raises(InputError, match="no scene files"):
+        report.scene_files(scenes_dir=tmp_path)
+    paths = _write_scenes(tmp_path)
+    assert report.scene_files(scenes_dir=tmp_path) == sorted(paths)
+    with pytest.raises(InputError, match="no such scene file"):
+        report.scene_files([tmp_path / "nope.toml"])
+
+
+def test07_library_prints_nothing(tmp_path, capsys):
+    fake = FakeBackend()
+    report.write_report(_write_scenes(tmp_path)[:1], tmp_path / "out", settings=TINY, backend=fake.backend(),
+                        progress=False)
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == ""
+
+
+def test08_cli_report_bad_input(tmp_path, capsys):
+    from compare.cli import main
+    assert main(["report", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "out")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1 and "no such scene file" in captured.err
+
+
+def _real_renderers_available() -> bool:
+    try:
+        from envmap_core import render  # noqa: F401
+        from compare import groundtruth  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _real_renderers_available(), reason="envmap_core.render is not available")
+def test09_end_to_end_tiny(tmp_path, monkeypatch):
+    # the real renderers at 32 px on a shipped-style scene, through the ground-truth cache
+    monkeypatch.setenv("ENVMAP_CACHE", str(tmp_path / "cache"))
+    paths = _write_scenes(tmp_path)
+    index = report.write_report(paths, tmp_path / "out", settings=TINY, progress=False)
+    document = json.loads((index.parent / "metrics.json").read_text())
+    mirror = document["scenes"][0]
+    assert mirror["groundtruth"]["cached"] is False
+    assert all(m["psnr_masked"] is not None and m["psnr_masked"] > 10 for m in mirror["methods"])
+    # a second run reads the references from the cache
+    index = report.write_report(paths[:1], tmp_path / "again", settings=TINY, progress=False)
+    assert json.loads((index.parent / "metrics.json").read_text())["scenes"][0]["groundtruth"]["cached"] is True
