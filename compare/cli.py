@@ -148,7 +148,12 @@ def _cmd_groundtruth(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    raise InputError("report: not available yet")
+    from . import report
+    settings = report.QUICK if args.quick else report.FULL
+    index = report.write_report(report.scene_files(args.scenes, scenes_dir=REPO_SCENES), args.out,
+                                settings=settings, use_cache=not args.no_cache)
+    print(f"report: {index}")
+    return 0
 
 
 def _cmd_sweep(args) -> int:
