@@ -157,7 +157,12 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    raise InputError("sweep: not available yet")
+    from . import sweep, sweep_report
+    sweeps = [sweep.load_sweep(path) for path in args.files]   # every file and point validated first
+    results = [sweep.run_sweep(s, quick=args.quick) for s in sweeps]
+    index = sweep_report.write_sweep_report(results, args.out)
+    print(f"sweep: {index}")
+    return 0
 
 
 def _cmd_check(args) -> int:

@@ -1,0 +1,280 @@
+"""The sweep report: failure curves, breaking points, JSON and CSV, and an HTML page.
+
+For each :class:`~compare.sweep.SweepResult` a failure curve (the failure metric against the swept
+parameter, one line per method and Fresnel mode, the threshold as a dashed line, each line's
+breaking point ringed and labelled), then one page listing every sweep. Layout of ``out_dir``::
+
+    index.html             the page: a breaking-point table, then one section per sweep
+    breaking_points.csv    one row per sweep x line: the breaking point (empty: never breaks)
+    sweeps.json            everything: each sweep's settings, rows and breaking points
+    <sweep>.png, .svg      the failure curve
+    <sweep>.csv            one row per point x line, every score
+
+A sweep whose values decrease (a room shrinking) is drawn with its x axis reversed, so that every
+curve reads from easy (left) to hard (right). Scores that are +-Inf (identical images: PSNR Inf)
+are drawn at the top of the axis and written as null in JSON, ``inf`` in CSV; NaN (nothing to
+score, or a non-finite image) is a gap in the curve, null / ``nan``. The page uses the accuracy
+report's stylesheet and links back to it (``../latest/index.html``). Figures use matplotlib's
+object API (no pyplot state); every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from envmap_core.scene import dump_scene
+
+from .errormaps import write_atomic
+from .errors import InputError
+from .sweep import SweepResult
+
+__all__ = ["write_sweep_report", "plot_failure_curve", "breaking_point_rows", "sweep_document", "ROW_FIELDS"]
+
+ROW_FIELDS = ("index", "value", "scene_value", "method", "fresnel", "label", "psnr", "ssim", "flip", "relmse",
+              "psnr_masked", "ssim_masked", "flip_masked", "relmse_masked", "failed", "nonfinite",
+              "nonfinite_reference", "mask_pixels", "seconds")
+_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+_MARKERS = ("o", "s", "D", "^", "v", "P", "X", "*")
+_AXIS_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "flip": "FLIP", "relmse": "relMSE"}
+
+
+# ---------------------------------------------------------------------------- the curve
+
+def plot_failure_curve(result: SweepResult, path_stem: str | Path) -> None:
+    """Write the failure curve as ``<path_stem>.png`` and ``.svg``."""
+    sweep, failure = result.sweep, result.sweep.failure
+    figure = Figure(figsize=(7.2, 4.2), dpi=110, layout="constrained")
+    ax = figure.add_subplot()
+    finite = [s for label in result.labels for s in result.curve(label)[1] if math.isfinite(s)]
+    low = min(finite + [failure.threshold])
+    high = max(finite + [failure.threshold])
+    pad = 0.08 * (high - low or 1.0)
+    top, bottom = high + pad, low - pad
+    for k, label in enumerate(result.labels):
+        values, scores = result.curve(label)
+        shown = [top if s == math.inf else bottom if s == -math.inf else s for s in scores]
+        colour, marker = _COLOURS[k % len(_COLOURS)], _MARKERS[k % len(_MARKERS)]
+        ax.plot(values, shown, color=colour, marker=marker, markersize=4.5, linewidth=1.6, label=label)
+        broken = result.breaking.get(label)
+        if broken is not None:
+            at = values.index(broken)
+            score = shown[at] if math.isfinite(shown[at]) else bottom
+            ax.plot([broken], [score], linestyle="none", marker="o", markersize=11, markerfacecolor="none",
+                    markeredgecolor=colour, markeredgewidth=1.8)
+            ax.annotate(f"{broken:g}", (broken, score), textcoords="offset points", xytext=(6, -13 - 11 * k),
+                        color=colour, fontsize=8)
+    ax.axhline(failure.threshold, color="tab:red", linestyle="--", linewidth=1.2,
+               label=f"failure: {failure.describe()}")
+    ax.set_ylim(bottom, top)
+    if sweep.scale == "log":
+        ax.set_xscale("log")
+    if len(sweep.values) > 1 and sweep.values[-1] < sweep.values[0]:
+        ax.invert_xaxis()
+    ax.set_xlabel(sweep.axis_label)
+    ax.set_ylabel(("masked " if failure.masked else "") + _AXIS_LABELS[failure.metric])
+    ax.set_title(f"{sweep.name}{' (quick)' if result.quick else ''}", fontsize=11)
+    ax.grid(True, color="#dddddd", linewidth=0.6)
+    ax.legend(fontsize=8, loc="best")
+    for suffix in (".png", ".svg"):
+        write_atomic(Path(f"{path_stem}{suffix}"), lambda temporary: figure.savefig(temporary))
+
+
+# ---------------------------------------------------------------------------- tables
+
+def breaking_point_rows(results: Sequence[SweepResult]) -> list[dict]:
+    """One dict per sweep x line: ``sweep``, ``line``, ``parameter``, ``failure``, ``breaking_point``
+    (None: never fails), ``last_value`` and ``worst`` (the line's worst score)."""
+    rows = []
+    for result in results:
+        failure = result.sweep.failure
+        for label in result.labels:
+            values, scores = result.curve(label)
+            finite = [s for s in scores if not math.isnan(s)]
+            worst = (min(finite) if failure.higher_is_better else max(finite)) if finite else math.nan
+            rows.append({"sweep": result.sweep.name, "line": label, "parameter": result.sweep.axis_label,
+                         "failure": failure.describe(), "breaking_point": result.breaking[label],
+                         "first_value": values[0], "last_value": values[-1], "worst": worst})
+    return rows
+
+
+def sweep_document(result: SweepResult) -> dict:
+    """Everything about one sweep run, JSON-ready (non-finite numbers as null)."""
+    sweep = result.sweep
+    settings = sweep.settings(result.quick)
+    return _json_safe({
+        "name": sweep.name, "description": sweep.description, "file": sweep.path.name,
+        "scene": sweep.scene.path.name, "parameter": sweep.parameter, "relative_to": sweep.relative_to,
+        "axis_label": sweep.axis_label, "values": [r for r in dict.fromkeys(r["value"] for r in result.rows)],
+        "lines": [{"method": m, "fresnel": f} for m, f in sweep.lines],
+        "failure": {"metric": sweep.failure.metric, "masked": sweep.failure.masked,
+                    "threshold": sweep.failure.threshold, "key": sweep.failure.key},
+        "groundtruth": {"scene": sweep.groundtruth.scene, "geometry": sweep.groundtruth.geometry,
+                        "integrator": "deterministic"},
+        "settings": {"quick": result.quick, "resolution": settings.resolution, "ss": settings.ss},
+        "reference_seconds": result.reference_seconds,
+        "breaking_points": result.breaking, "rows": list(result.rows),
+        "base_scene_toml": dump_scene(sweep.scene)})
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return _json_safe(value.item())
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _csv_text(rows: Sequence[dict], fields: Sequence[str]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(fields), lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _csv_value(row.get(k)) for k in fields})
+    return buffer.getvalue()
+
+
+def _csv_value(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else "inf" if value == math.inf else "-inf" if value == -math.inf \
+            else f"{value:.6g}"
+    return str(value)
+
+
+# ---------------------------------------------------------------------------- the page
+
+def write_sweep_report(results: Sequence[SweepResult], out_dir: str | Path) -> Path:
+    """Write curves, tables and the page for ``results`` into ``out_dir``; return the page's path.
+
+    Raises
+    ------
+    InputError
+        When ``out_dir`` cannot be created.
+    """
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"{out_dir}: cannot create the sweep report folder ({error.strerror})") from None
+    for result in results:
+        plot_failure_curve(result, out_dir / result.sweep.name)
+        _write_text(out_dir / f"{result.sweep.name}.csv", _csv_text(result.rows, ROW_FIELDS))
+    table = breaking_point_rows(results)
+    _write_text(out_dir / "breaking_points.csv", _csv_text(table, list(table[0]) if table else ["sweep"]))
+    document = {"schema": 1, "sweeps": [sweep_document(r) for r in results]}
+    _write_text(out_dir / "sweeps.json", json.dumps(document, indent=1, allow_nan=False) + "\n")
+    _write_text(out_dir / "index.html", _page(results, table))
+    return out_dir / "index.html"
+
+
+def _write_text(path: Path, text: str) -> None:
+    def write(temporary):
+        with open(temporary, "w", encoding="utf-8", newline="") as file:
+            file.write(text)
+    write_atomic(path, write)
+
+
+def _e(text) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _style() -> str:
+    try:
+        return resources.files("compare").joinpath("templates", "report.css").read_text(encoding="utf-8")
+    except (FileNotFoundError, OSError):
+        return "body { font: 15px/1.45 system-ui, sans-serif; margin: 1.5rem; }"
+
+
+def _number(value, digits=3) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float) and math.isnan(value):
+        return "n/a"
+    return f"{value:.{digits}g}" if isinstance(value, float) else str(value)
+
+
+def _page(results: Sequence[SweepResult], table: Sequence[dict]) -> str:
+    rows = "".join(
+        f"<tr><td><a href=\"#sweep-{_e(r['sweep'])}\">{_e(r['sweep'])}</a></td><td>{_e(r['line'])}</td>"
+        f"<td>{_e(r['parameter'])}</td><td>{_e(r['failure'])}</td>"
+        f"<td class=\"{'bad' if r['breaking_point'] is not None else 'ok'}\">"
+        f"{_e(_number(r['breaking_point'], 4)) if r['breaking_point'] is not None else 'holds to ' + _e(_number(r['last_value'], 4))}"
+        f"</td><td>{_e(_number(r['worst']))}</td></tr>" for r in table)
+    nonfinite = sum(row["nonfinite"] + row["nonfinite_reference"] for r in results for row in r.rows)
+    quick = any(r.quick for r in results)
+    sections = "\n".join(_section(r) for r in results)
+    body = f"""<header>
+<h1>Where the methods break: parameter sweeps</h1>
+<p class="lede">Each sweep varies one scene parameter and scores every cube-map method against the Mitsuba
+reference at every value. A method's <b>breaking point</b> is the first value, in sweep order (easy to hard),
+at which its score is worse than the sweep's threshold.
+{'<strong>Quick run</strong> (few points, small images): for CI, not for numbers.' if quick else ''}</p>
+<nav><a href="../latest/index.html">accuracy report</a> · <a href="sweeps.json">sweeps.json</a> ·
+<a href="breaking_points.csv">breaking_points.csv</a></nav>
+<p class="{'note' if nonfinite == 0 else 'bad'}">NaN/Inf values in the rendered images: {nonfinite}.</p>
+</header>
+<section id="breaking-points"><h2>Breaking points</h2>
+<table class="metrics"><thead><tr><th>sweep</th><th>line</th><th>parameter</th><th>failure</th>
+<th>breaking point</th><th>worst score</th></tr></thead><tbody>{rows}</tbody></table></section>
+{sections}"""
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>envmap-compare sweeps ({len(results)})</title>
+<style>
+{_style()}
+</style>
+</head>
+<body>
+<main>
+{body}
+</main>
+</body>
+</html>
+"""
+
+
+def _section(result: SweepResult) -> str:
+    sweep = result.sweep
+    settings = sweep.settings(result.quick)
+    width, height = settings.resolution or sweep.scene.camera.resolution
+    header = "".join(f"<th>{_e(label)}</th>" for label in result.labels)
+    body = []
+    for value in dict.fromkeys(r["value"] for r in result.rows):
+        cells = []
+        for label in result.labels:
+            row = next(r for r in result.rows if r["value"] == value and r["label"] == label)
+            score = row[sweep.failure.key]
+            cells.append(f"<td class=\"{'bad' if row['failed'] else 'ok'}\">{_e(_number(score))}</td>")
+        body.append(f"<tr><th scope=\"row\">{_e(_number(value, 4))}</th>{''.join(cells)}</tr>")
+    reference = "the base scene, once" if sweep.groundtruth.scene == "base" else "every point"
+    return f"""<section class="sweep" id="sweep-{_e(sweep.name)}">
+<h2>{_e(sweep.name)}</h2>
+<p class="description">{_e(sweep.description)}</p>
+<p class="meta">{_e(sweep.path.name)} on {_e(sweep.scene.path.name)}: <code>{_e(sweep.parameter)}</code>
+{f'× <code>{_e(sweep.relative_to)}</code>' if sweep.relative_to else ''}; {width}×{height} px,
+{settings.ss}×{settings.ss} sub-pixel samples (reference and methods); reference: deterministic Mitsuba,
+{_e(sweep.groundtruth.geometry)} geometry, rendered for {reference} ({result.reference_seconds:.1f} s).</p>
+<figure class="chart"><img src="{_e(sweep.name)}.png" alt="failure curve of {_e(sweep.name)}">
+<figcaption>{_e(sweep.failure.describe())} against {_e(sweep.axis_label)}
+(<a href="{_e(sweep.name)}.svg">SVG</a>, <a href="{_e(sweep.name)}.csv">CSV</a>).</figcaption></figure>
+<table class="metrics"><thead><tr><th>{_e(sweep.axis_label)}</th>{header}</tr></thead>
+<tbody>{''.join(body)}</tbody></table>
+</section>"""

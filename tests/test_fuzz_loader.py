@@ -1,0 +1,546 @@
+"""Loader fuzzing: mutated scene and sweep files, each rejected with one clear line and exit code 2.
+
+The mutants are generated deterministically (string-seeded ``random.Random``) from the shipped
+scene files (``scenes/*.toml``), the sweeps' base scenes (``scenes/sweeps/base/*.toml``) and the
+shipped sweep files (``scenes/sweeps/*.toml``). Each kind of damage makes the file invalid by
+construction (the control test checks that the undamaged sources load):
+
+- structural, on the parsed TOML: a typo in a key, a value of the wrong type, a required key or
+  table deleted, a huge or non-finite number, a bad path (missing, a folder, not an image,
+  garbage bytes, a NUL byte), and for sweeps wrong names and impossible values;
+- textual: binary garbage, garbage spliced into the text, UTF-16/UTF-32/Latin-1/cp1252 encodings,
+  files truncated mid-token.
+
+Every mutant goes through ``compare.cli.main`` in-process (``scene check FILE`` or ``sweep FILE``),
+a handful also through a real subprocess. A clear error is: exit code 2, exactly one stderr line
+``envmap-compare: <file>: ...`` that names the damaged key (file-level damage: the file), nothing
+on stdout, no traceback, nothing written. ``python3 tests/test_fuzz_loader.py`` prints the counts.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import random
+import re
+import shutil
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SCENES = REPO / "scenes"
+SCENE_SOURCES = sorted(SCENES.glob("*.toml")) + sorted((SCENES / "sweeps" / "base").glob("*.toml"))
+SWEEP_SOURCES = sorted((SCENES / "sweeps").glob("*.toml"))
+
+# Every key name the two schemas know: a typo must not land on one of them.
+KNOWN_KEYS = {
+    "schema", "description", "camera", "environment", "objects", "lights", "origin", "target", "up", "fov",
+    "resolution", "near_clip", "sun_direction", "turbidity", "kind", "center", "half_size", "faces", "cross",
+    "equirect", "procedural", "face_size", "sky", "type", "ior", "image", "albedo", "ka", "kd", "ks",
+    "shininess", "reflection", "refraction", "texture", "diffuse", "name", "shape", "material",
+    "tessellation", "path", "position", "rotation", "scale", "direction", "irradiance", "scene", "parameter",
+    "relative_to", "label", "values", "methods", "fresnel", "failure", "groundtruth", "render", "quick",
+    "start", "stop", "num", "metric", "masked", "threshold", "ss", "points", "geometry",
+}
+INTEGER_KEYS = {"resolution", "face_size", "tessellation", "num", "points", "ss", "schema"}
+SCENE_REQUIRED = ("schema", "camera", "environment", "objects", "objects[0].name", "objects[0].shape",
+                  "objects[0].material", "objects[0].material.type")
+SWEEP_REQUIRED = ("schema", "scene", "parameter", "values", "methods", "failure", "failure.threshold",
+                  "values.start", "values.stop", "values.num")
+ENV_SOURCES = ("faces", "cross", "equirect", "procedural")
+HUGE = 10 ** 400                      # an integer TOML allows and no float can hold
+
+
+@dataclass(frozen=True)
+class Mutant:
+    kind: str          # "scene" or "sweep"
+    name: str          # the file name it is written under
+    data: bytes
+    key: str | None    # what the error line must name after the file (None: file-level damage)
+    damage: str        # what was done, for failure messages
+    bug: str | None = None   # the KNOWN_BUGS entry it triggers, if any
+
+
+# --------------------------------------------------------------------------- TOML text
+
+def _key(name: str) -> str:
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json.dumps(name)
+
+
+def _value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if value != value:
+            return "nan"
+        if value in (float("inf"), float("-inf")):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)     # JSON escapes are TOML basic-string escapes (\u0000 included)
+    if isinstance(value, list):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{_key(k)} = {_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(type(value))
+
+
+def to_toml(data: dict) -> str:
+    """A TOML document for ``data``: top-level tables as [table], lists of tables as [[table]]."""
+    def is_tables(v):
+        return isinstance(v, list) and v and all(isinstance(t, dict) for t in v)
+    lines = [f"{_key(k)} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict) and not is_tables(v)]
+    for k, v in data.items():
+        for table in ([v] if isinstance(v, dict) else v if is_tables(v) else []):
+            lines += ["", f"[{_key(k)}]" if isinstance(v, dict) else f"[[{_key(k)}]]"]
+            lines += [f"{_key(a)} = {_value(b)}" for a, b in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- key paths
+
+def _steps(path: str):
+    return [int(i) if i else n for n, i in re.findall(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]", path)]
+
+
+def _join(steps) -> str:
+    out = ""
+    for s in steps:
+        out += f"[{s}]" if isinstance(s, int) else (f".{s}" if out else s)
+    return out
+
+
+def _get(data, path):
+    for s in _steps(path):
+        data = data[s]
+    return data
+
+
+def _has(data, path) -> bool:
+    try:
+        _get(data, path)
+        return True
+    except (KeyError, IndexError, TypeError):
+        return False
+
+
+def _parent(data, path):
+    steps = _steps(path)
+    return _get(data, _join(steps[:-1])) if len(steps) > 1 else data, steps[-1]
+
+
+def _leaves(data, prefix=""):
+    """Key paths of every value (tables and lists too), depth first."""
+    items = data.items() if isinstance(data, dict) else enumerate(data) if isinstance(data, list) else ()
+    for k, v in items:
+        path = f"{prefix}[{k}]" if isinstance(k, int) else (f"{prefix}.{k}" if prefix else k)
+        yield path
+        yield from _leaves(v, path)
+
+
+def _named(path: str) -> str:
+    """The key path an error names: trailing list indices dropped (``camera.resolution[0]`` -> ``camera.resolution``)."""
+    return re.sub(r"(\[\d+\])+$", "", path)
+
+
+# --------------------------------------------------------------------------- structural damage
+
+def _typo(rng: random.Random, name: str) -> str:
+    for _ in range(50):
+        i = rng.randrange(len(name))
+        op = rng.choice(("swap", "drop", "add", "case"))
+        if op == "swap" and len(name) > 1:
+            j = min(i + 1, len(name) - 1) if i < len(name) - 1 else i - 1
+            chars = list(name)
+            chars[i], chars[j] = chars[j], chars[i]
+            new = "".join(chars)
+        elif op == "drop" and len(name) > 1:
+            new = name[:i] + name[i + 1:]
+        elif op == "case":
+            new = name[:i] + name[i].swapcase() + name[i + 1:]
+        else:
+            new = name[:i] + rng.choice("aeiosx_") + name[i:]
+        if new != name and new not in KNOWN_KEYS:
+            return new
+    return name + "_x"
+
+
+def _wrong_type(value):
+    if isinstance(value, str):
+        return True
+    if isinstance(value, bool):
+        return "yes"
+    return "not a " + type(value).__name__
+
+
+def _structural(kind: str, data: dict, rng: random.Random, file_name: str) -> list[tuple[dict, str | None, str]]:
+    """(damaged data, expected key, what was done) for one source."""
+    out = []
+    paths = [p for p in _leaves(data) if not p.endswith("]") or not isinstance(_get(data, p), (int, float))]
+    named = [p for p in _leaves(data) if not p.endswith("]")]
+    # typos in key names, at every depth
+    for path in rng.sample(named, min(5, len(named))):
+        damaged = copy.deepcopy(data)
+        parent, last = _parent(damaged, path)
+        new = _typo(rng, last)
+        parent[new] = parent.pop(last)
+        steps = _steps(path)
+        expect = _join(steps[:-1] + [new]) if len(steps) == 1 else _named(_join(steps[:-1]))
+        out.append((damaged, expect, f"typo {path} -> {new}"))
+    # wrong types
+    for path in rng.sample(paths, min(5, len(paths))):
+        damaged = copy.deepcopy(data)
+        parent, last = _parent(damaged, path)
+        parent[last] = _wrong_type(parent[last])
+        out.append((damaged, _named(path), f"wrong type at {path}"))
+    # required keys and tables deleted
+    required = [p for p in (SCENE_REQUIRED if kind == "scene" else SWEEP_REQUIRED) if _has(data, p)]
+    for path in required:
+        damaged = copy.deepcopy(data)
+        parent, last = _parent(damaged, path)
+        del parent[last]
+        steps = _steps(path)
+        out.append((damaged, _named(_join(steps[:-1])) or path, f"deleted {path}"))
+    # huge and non-finite numbers
+    numbers = [p for p in _leaves(data) if isinstance(_get(data, p), (int, float))
+               and not isinstance(_get(data, p), bool)]
+    for path in rng.sample(numbers, min(4, len(numbers))):
+        damaged = copy.deepcopy(data)
+        parent, last = _parent(damaged, path)
+        leaf = _steps(_named(path))[-1]
+        choices = [float("inf"), float("-inf"), float("nan")]
+        if leaf in INTEGER_KEYS or kind == "sweep":
+            choices += [10 ** 19 if leaf in INTEGER_KEYS else float("inf"), HUGE, -HUGE]
+        parent[last] = rng.choice(choices)
+        out.append((damaged, _named(path), f"{parent[last]!r:.12} at {path}"))
+    out += (_scene_paths if kind == "scene" else _sweep_values)(data, rng, file_name)
+    return out
+
+
+BAD_FILES = ("missing.exr", "no/such/folder/env.exr", ".", "assets", "garbage.png", "garbage.exr",
+             "notes.txt", "", "../nowhere.hdr", "sky.hdr")
+
+
+def _scene_paths(data: dict, rng: random.Random, file_name: str):
+    out = []
+    for bad in rng.sample(BAD_FILES + (file_name,), 5):
+        damaged = copy.deepcopy(data)
+        env = damaged["environment"]
+        for key in ENV_SOURCES + ("sky",):
+            env.pop(key, None)
+        env["equirect"] = bad
+        out.append((damaged, "environment.equirect", f"environment.equirect = {bad!r}"))
+    damaged = copy.deepcopy(data)
+    for key in ENV_SOURCES + ("sky",):
+        damaged["environment"].pop(key, None)
+    damaged["environment"]["faces"] = rng.choice(("nowhere_{face}.png", "assets/{face}/missing.png", "room.png"))
+    out.append((damaged, "environment.faces", f"faces = {damaged['environment']['faces']!r}"))
+    damaged = copy.deepcopy(data)
+    damaged["objects"][0]["material"] = {"type": "texture", "image": rng.choice(BAD_FILES[:7])}
+    out.append((damaged, "objects[0].material.image", "texture image missing"))
+    damaged = copy.deepcopy(data)
+    damaged["objects"][0].pop("tessellation", None)
+    damaged["objects"][0].update(shape="mesh", path=rng.choice(("missing.obj", ".", "no/such.obj")))
+    out.append((damaged, "objects[0].path", f"mesh path {damaged['objects'][0]['path']!r}"))
+    return out
+
+
+def _sweep_values(data: dict, rng: random.Random, file_name: str):
+    out = []
+
+    def damaged_with(key, value, expect, what):
+        damaged = copy.deepcopy(data)
+        if value is None:
+            damaged.pop(key, None)
+        else:
+            damaged[key] = value
+        out.append((damaged, expect, what))
+
+    for bad in rng.sample(("missing.toml", "base", ".", file_name, "garbage.toml", "", "../../nowhere.toml",
+                           "notes.txt", "nul\x00.toml"), 4):
+        damaged_with("scene", bad, "scene", f"scene = {bad!r}")
+    method = data["methods"][0]
+    damaged_with("methods", [method[:-1]], "methods[0]", "method typo")
+    damaged_with("methods", [method, method], "methods", "repeated method")
+    damaged_with("methods", [], "methods", "no methods")
+    damaged_with("parameter", "objects[7].position[0]", "parameter", "parameter not in the scene")
+    damaged_with("parameter", "objects[0].name", "parameter", "parameter not a number")
+    damaged_with("parameter", "objects[0]..position", "parameter", "malformed key path")
+    damaged_with("values", [], "values", "no values")
+    damaged_with("values", [1.0, 0.5, 2.0], "values", "values not monotonic")
+    damaged_with("values", {"start": 0, "stop": 1, "num": 0}, "values.num", "num 0")
+    damaged_with("values", {"start": 0, "stop": 1, "num": 5, "scale": "log"}, "values", "log range from 0")
+    damaged_with("values", {"start": 0, "stop": 1, "num": 5, "scale": "cubic"}, "values.scale", "unknown scale")
+    damaged_with("values", {"start": 0, "stop": 1}, "values", "range without num")
+    damaged_with("fresnel", ["exact", "fresnell"], "fresnel", "fresnel typo")
+    damaged_with("failure", {"metric": "pnsr", "threshold": 30}, "failure.metric", "metric typo")
+    damaged_with("failure", {"metric": "ssim", "threshold": 5}, "failure.threshold", "ssim threshold 5")
+    damaged_with("relative_to", "objects[0].name", "relative_to", "relative_to a string")
+    damaged_with("groundtruth", {"scene": "every"}, "groundtruth.scene", "groundtruth.scene typo")
+    damaged_with("render", {"resolution": [0, 64]}, "render.resolution", "resolution 0")
+    damaged_with("quick", {"points": 0}, "quick.points", "quick.points 0")
+    return out
+
+
+# --------------------------------------------------------------------------- textual damage
+
+def _textual(text: str, rng: random.Random) -> list[tuple[bytes, str]]:
+    raw = text.encode("utf-8")
+    out = [(bytes(rng.randrange(256) for _ in range(rng.randrange(16, 256))), "binary garbage"),
+           (b"\x00" * 64, "NUL bytes"),
+           (raw[:len(raw) // 2] + b"\xff\xfe\x00\x80" + raw[len(raw) // 2:], "garbage spliced in"),
+           (b"\x89PNG\r\n\x1a\n" + raw, "a PNG signature in front"),
+           (text.encode("utf-16"), "UTF-16 with BOM"),
+           (text.encode("utf-16-le"), "UTF-16-LE without BOM"),
+           (text.encode("utf-32"), "UTF-32"),
+           (("# café au lait\n" + text).encode("latin-1"), "Latin-1 comment"),
+           (("# 5 € per texel\n" + text).encode("cp1252"), "cp1252 comment"),
+           (b"", "empty file")]
+    # truncated mid-token: after an '=', inside a [table] header, inside a quoted string
+    lines = text.splitlines(keepends=True)
+    starts = [sum(len(line) for line in lines[:i]) for i in range(len(lines))]
+    assignments = [s + line.index("=") + 1 for s, line in zip(starts, lines) if "=" in line and not line.startswith("#")]
+    headers = [s + 2 for s, line in zip(starts, lines) if line.startswith("[")]
+    quotes = [s + line.index('"') + 2 for s, line in zip(starts, lines)
+              if line.count('"') >= 2 and not line.startswith("#") and line.index('"') + 2 < line.rindex('"')]
+    for cuts, what in ((assignments, "truncated after '='"), (headers, "truncated in a [table] header"),
+                       (quotes, "truncated inside a string")):
+        if cuts:
+            out.append((text[:rng.choice(cuts)].encode("utf-8"), what))
+    return out
+
+
+# --------------------------------------------------------------------------- the corpus
+
+def _bug_triggers(data: dict) -> list[tuple[dict, str, str, str]]:
+    """(damaged data, expected key, what, KNOWN_BUGS entry): inputs that crash a loader today."""
+    out = []
+    damaged = copy.deepcopy(data)
+    for key in ENV_SOURCES + ("sky",):
+        damaged["environment"].pop(key, None)
+    damaged["environment"]["equirect"] = "sky\x00.exr"
+    out.append((damaged, "environment.equirect", "NUL byte in the equirect path", "nul_in_path"))
+    damaged = copy.deepcopy(data)
+    damaged["objects"][0].pop("tessellation", None)
+    damaged["objects"][0].update(shape="mesh", path="teapot\x00.obj")
+    out.append((damaged, "objects[0].path", "NUL byte in the mesh path", "nul_in_path"))
+    damaged = copy.deepcopy(data)
+    damaged.setdefault("camera", {})["fov"] = HUGE
+    out.append((damaged, "camera.fov", "fov = 10**400", "huge_int"))
+    damaged = copy.deepcopy(data)
+    damaged["objects"][0]["position"] = [0, HUGE, 0]
+    out.append((damaged, "objects[0].position", "position[1] = 10**400", "huge_int"))
+    return out
+
+
+def mutants() -> list[Mutant]:
+    """Every mutant, in a fixed order."""
+    out = []
+    for kind, sources in (("scene", SCENE_SOURCES), ("sweep", SWEEP_SOURCES)):
+        for source in sources:
+            text = source.read_text(encoding="utf-8")
+            data = tomllib.loads(text)
+            stem = f"{'base_' if source.parent.name == 'base' else ''}{source.stem}"
+            rng = random.Random(f"fuzz/{kind}/{stem}")
+            for i, (damaged, key, what) in enumerate(_structural(kind, data, rng, f"{stem}_{kind}.toml")):
+                out.append(Mutant(kind, f"{stem}-s{i:02d}.toml", to_toml(damaged).encode("utf-8"), key, what))
+            for i, (raw, what) in enumerate(_textual(text, rng)):
+                out.append(Mutant(kind, f"{stem}-t{i:02d}.toml", raw, None, what))
+            if kind == "scene":
+                for i, (damaged, key, what, bug) in enumerate(_bug_triggers(data)):
+                    out.append(Mutant(kind, f"{stem}-b{i:02d}.toml", to_toml(damaged).encode("utf-8"), key, what, bug))
+    return out
+
+
+MUTANTS = mutants()
+# Inputs that crash another module's loader today (see each reason); kept out of the bulk test.
+KNOWN_BUGS = {
+    "nul_in_path": "scene.py: a NUL byte in an image or mesh path raises ValueError from Path.resolve()",
+    "huge_int": "scene.py: an integer literal beyond float range in a float field raises OverflowError",
+}
+
+
+def known_bug(mutant: Mutant) -> str | None:
+    return mutant.bug
+
+
+def make_workspace(folder: Path) -> Path:
+    """A folder laid out like ``scenes/``: ``assets`` linked, sweep base scenes copied, junk files."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if (SCENES / "assets").is_dir():
+        os.symlink(SCENES / "assets", folder / "assets")
+    shutil.copytree(SCENES / "sweeps" / "base", folder / "base")
+    junk = random.Random("fuzz/junk")
+    for name in ("garbage.png", "garbage.exr", "garbage.toml"):
+        (folder / name).write_bytes(bytes(junk.randrange(256) for _ in range(300)))
+    (folder / "notes.txt").write_text("not an image\n")
+    for kind, sources in (("scene", SCENE_SOURCES), ("sweep", SWEEP_SOURCES)):   # a file's own name
+        for source in sources:
+            stem = f"{'base_' if source.parent.name == 'base' else ''}{source.stem}"
+            shutil.copy(source, folder / f"{stem}_{kind}.toml")
+    return folder
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p: p.stat().st_size for p in folder.rglob("*")}
+
+
+def argv(mutant: Mutant, path: Path, out: Path) -> list[str]:
+    if mutant.kind == "scene":
+        return ["scene", "check", str(path)]
+    return ["sweep", str(path), "--out", str(out)]
+
+
+def judge(mutant: Mutant, rc, stdout: str, stderr: str) -> str | None:
+    """None for a clear error, else what is wrong."""
+    lines = stderr.splitlines()
+    if rc != 2:
+        return f"exit code {rc}"
+    if "Traceback" in stderr or len(lines) != 1:
+        return f"{len(lines)} stderr lines: {stderr[:300]!r}"
+    if stdout:
+        return f"stdout not empty: {stdout[:200]!r}"
+    prefix = f"envmap-compare: {mutant.name}: "
+    if not lines[0].startswith(prefix):
+        return f"does not start with {prefix!r}: {lines[0]!r}"
+    if mutant.key is not None and mutant.key not in lines[0][len(prefix):]:
+        return f"does not name {mutant.key!r}: {lines[0]!r}"
+    return None
+
+
+@dataclass
+class Tally:
+    tried: int = 0
+    clear: int = 0
+    unclear: int = 0
+    crashes: int = 0
+
+    def line(self) -> str:
+        return (f"loader fuzzing: {self.tried} inputs tried, {self.clear} clear errors, "
+                f"{self.unclear} unclear errors, {self.crashes} crashes")
+
+
+def run_in_process(mutants_, folder: Path, capsys, monkeypatch) -> tuple[Tally, list[str]]:
+    """Each mutant through ``compare.cli.main``; a sweep that validates would never render (guarded)."""
+    from compare import cli, sweep
+
+    def no_render(*args, **kwargs):
+        raise AssertionError("a mutant sweep file was accepted and would have rendered")
+    monkeypatch.setattr(sweep, "run_sweep", no_render)
+    tally, problems = Tally(), []
+    before = _snapshot(folder)
+    for mutant in mutants_:
+        path, out = folder / mutant.name, folder / f"out-{mutant.name}"
+        path.write_bytes(mutant.data)
+        capsys.readouterr()
+        tally.tried += 1
+        try:
+            rc = cli.main(argv(mutant, path, out))
+        except BaseException as error:   # noqa: BLE001 - a crash is what is being counted
+            tally.crashes += 1
+            problems.append(f"{mutant.name} ({mutant.damage}): crash {type(error).__name__}: {error}")
+            continue
+        finally:
+            path.unlink()
+        captured = capsys.readouterr()
+        problem = judge(mutant, rc, captured.out, captured.err)
+        if problem is None and out.exists():
+            problem = "wrote its output folder"
+        if problem is None:
+            tally.clear += 1
+        else:
+            tally.unclear += 1
+            problems.append(f"{mutant.name} ({mutant.damage}): {problem}")
+    if _snapshot(folder) != before:
+        problems.append("files were written beside the mutants")
+    return tally, problems
+
+
+# --------------------------------------------------------------------------- tests
+
+def test01_corpus_is_large_deterministic_and_its_sources_load(tmp_path):
+    from compare.sweep import load_sweep
+    from envmap_core.scene import load_scene
+    assert len(MUTANTS) >= 200
+    assert [m.data for m in mutants()] == [m.data for m in MUTANTS]       # no hidden randomness
+    assert len({m.name for m in MUTANTS}) == len(MUTANTS)
+    folder = make_workspace(tmp_path / "fuzz")
+    for source in SCENE_SOURCES:   # the undamaged sources are valid where the mutants are written
+        load_scene(shutil.copy(source, folder / f"control-{source.name}"))
+    for source in SWEEP_SOURCES:
+        load_sweep(shutil.copy(source, folder / f"control-{source.name}"))
+
+
+def test02_every_mutant_is_one_clear_line_with_exit_code_2(tmp_path, capsys, monkeypatch):
+    folder = make_workspace(tmp_path / "fuzz")
+    tally, problems = run_in_process([m for m in MUTANTS if known_bug(m) is None], folder, capsys, monkeypatch)
+    with capsys.disabled():
+        print(f"\n{tally.line()} (+ {sum(known_bug(m) is not None for m in MUTANTS)} known-bug inputs apart)")
+    assert problems == [], "\n".join(problems[:20])
+    assert tally.crashes == 0 and tally.unclear == 0 and tally.clear == tally.tried
+
+
+@pytest.mark.parametrize("bug", sorted(KNOWN_BUGS))
+@pytest.mark.xfail(strict=True, reason="a bug in envmap_core/scene.py, reported to its owner")
+def test03_known_loader_bugs(bug, tmp_path, capsys, monkeypatch):
+    folder = make_workspace(tmp_path / "fuzz")
+    tally, problems = run_in_process([m for m in MUTANTS if known_bug(m) == bug], folder, capsys, monkeypatch)
+    assert tally.tried > 0
+    assert problems == [], "\n".join(problems[:5])
+
+
+def test04_a_handful_through_a_real_subprocess(tmp_path):
+    folder = make_workspace(tmp_path / "fuzz")
+    picks = random.Random("fuzz/subprocess").sample([m for m in MUTANTS if known_bug(m) is None], 6)
+    picks = sorted(picks, key=lambda m: m.kind)
+    before = _snapshot(folder)
+    for mutant in picks:
+        path, out = folder / mutant.name, folder / f"out-{mutant.name}"
+        path.write_bytes(mutant.data)
+        result = subprocess.run([sys.executable, "-m", "compare.cli", *argv(mutant, path, out)], cwd=REPO,
+                                capture_output=True, text=True, timeout=120)
+        path.unlink()
+        assert judge(mutant, result.returncode, result.stdout, result.stderr) is None, \
+            f"{mutant.name} ({mutant.damage}): {result.stderr}"
+        assert not out.exists()
+    assert _snapshot(folder) == before
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    class _Capture:     # capsys and monkeypatch stand-ins, for running this file as a script
+        def __init__(self):
+            import io
+            self.io = io
+            self.out, self.err = io.StringIO(), io.StringIO()
+
+        def readouterr(self):
+            result = type("Captured", (), {"out": self.out.getvalue(), "err": self.err.getvalue()})
+            self.out.seek(0), self.out.truncate(), self.err.seek(0), self.err.truncate()
+            return result
+
+    class _Patch:
+        def setattr(self, target, name, value):
+            setattr(target, name, value)
+
+    import contextlib
+    capture = _Capture()
+    with tempfile.TemporaryDirectory() as scratch, contextlib.redirect_stdout(capture.out), \
+            contextlib.redirect_stderr(capture.err):
+        tally, problems = run_in_process([m for m in MUTANTS if known_bug(m) is None],
+                                         make_workspace(Path(scratch) / "fuzz"), capture, _Patch())
+        bugs, bug_problems = run_in_process([m for m in MUTANTS if known_bug(m) is not None],
+                                            make_workspace(Path(scratch) / "bugs"), capture, _Patch())
+    print(tally.line())
+    print(f"known-bug inputs apart: {bugs.line()}")
+    for problem in problems + bug_problems:
+        print("  " + problem)
