@@ -123,11 +123,49 @@ def _cmd_scene(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    raise InputError("render: not available yet")
+    import os
+    from envmap_core.image_io import write_image
+    from envmap_core.render import check_method, render
+    from envmap_core.scene import load_scene
+    try:
+        check_method(args.method, args.fresnel, args.ss)
+    except ValueError as error:
+        raise InputError(f"render: {error}") from None
+    suffix = args.output.suffix.lower()
+    if suffix not in (".exr", ".png"):
+        raise InputError(f"render: {args.output}: unknown output format {suffix or '(no extension)'!r} "
+                         "(expected .exr or .png)")
+    folder = args.output.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise InputError(f"render: {args.output}: cannot write there (no such writable folder {str(folder)!r})")
+    scene = load_scene(args.scene)
+    result = render(scene, method=args.method, ss=args.ss, fresnel=args.fresnel)
+    write_image(args.output, result.image)
+    print(f"render: {args.output} ({args.method}, ss {args.ss}, {1e3 * result.timings['total']:.0f} ms)")
+    return 0
 
 
 def _cmd_bench(args) -> int:
-    raise InputError("bench: not available yet")
+    import json
+    import os
+    import tempfile
+    from envmap_core.bench import default_gl_peer, run_bench
+    if args.gl_peer is not None and not args.gl_peer.is_file():
+        raise InputError(f"bench: --gl-peer {args.gl_peer}: no such file")
+    result = run_bench(quick=args.quick, gl_peer=args.gl_peer or default_gl_peer())
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{args.output.name}.", dir=args.output.parent)
+    try:
+        with os.fdopen(handle, "w") as file:
+            json.dump(result, file, indent=2)
+            file.write("\n")
+        os.replace(temporary, args.output)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+    print(f"bench: {args.output}")
+    return 0
 
 
 def _cmd_groundtruth(args) -> int:
@@ -170,13 +208,13 @@ def _cmd_check(args) -> int:
 
     from . import check
     if args.update:
-        thresholds = check.calibrate(quick=args.quick, out_dir=args.out, progress=check.progress_bar())
+        thresholds = check.calibrate(quick=args.quick, scenes_dir=REPO_SCENES)
         check.write_thresholds(thresholds, args.thresholds)
         sys.stdout.write(check.format_calibration(thresholds))
         print(f"wrote {args.thresholds}")
         return 0
     thresholds = check.load_thresholds(args.thresholds)      # a malformed file stops here, before rendering
-    result = check.run_check(thresholds, quick=args.quick, out_dir=args.out, progress=check.progress_bar())
+    result = check.run_check(thresholds, quick=args.quick, out_dir=args.out, scenes_dir=REPO_SCENES)
     if args.json:
         print(json.dumps(check.result_to_json(result), indent=2))
     else:
