@@ -58,7 +58,7 @@ __all__ = ["scene_dict", "GEOMETRIES", "DISTANT_MODES", "FAR_BOX_SCALE", "ENV_WA
 
 GEOMETRIES = ("mesh", "analytic")
 DISTANT_MODES = ("auto", "box", "envmap")
-FAR_BOX_SCALE = 1.0e4        # far-box half size, in units of the scene's extent
+FAR_BOX_SCALE = 1.0e6        # far-box half size, in units of the scene's extent
 ENV_WALL_PREFIX = "env-"     # ids of the environment's walls: env-px, env-nx, ...
 OBJECT_PREFIX = "object-"    # ids of the scene's objects: object-<name>
 _FACE_IDS = ("px", "nx", "py", "ny", "pz", "nz")
@@ -170,7 +170,7 @@ def _environment(scene: Scene, distant: str) -> dict:
             "type": "envmap",
             "bitmap": mi.Bitmap(np.ascontiguousarray(environment_equirect(scene), dtype=np.float32)),
         }}
-    # far away around the camera: parallax below 1e-4 of the scene's extent over its size
+    # far away around the camera: parallax below 1e-6 radians per unit of the scene's extent
     centre = np.asarray(scene.camera.origin, float)
     return _walls(environment_cubemap(scene), centre, FAR_BOX_SCALE * _extent(scene, centre))
 
@@ -388,6 +388,6 @@ def _analytic_shape(obj, mesh) -> dict | None:
         matrix[:3, 1] = (p01 - p00) / 2
         matrix[:3, 2] = normal
         matrix[:3, 3] = (p10 + p01) / 2
-        return {"type": "rectangle", "to_world": mi.ScalarTransform4f(matrix.tolist()),
-                "flip_normals": bool(np.dot(np.cross(matrix[:3, 0], matrix[:3, 1]), normal) < 0)}
+        # Mitsuba's rectangle takes its normal from the third column, whatever the handedness
+        return {"type": "rectangle", "to_world": mi.ScalarTransform4f(matrix.tolist())}
     return None
