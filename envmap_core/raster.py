@@ -272,7 +272,8 @@ def _depth_test(mesh: DeviceMesh, view: SampleGrid, samples: int):
     parent = dr.gather(B.UInt32, tri.parent, s)
     key = (B.UInt64(dr.reinterpret_array(B.UInt32, depth)) << 32) | B.UInt64(parent)
     pixel = B.UInt32(y * view.width + x)
-    dr.scatter_reduce(dr.ReduceOp.Min, keys, key, pixel, active=inside)
+    # plain atomics: the LLVM default (per-thread copies) bakes the buffer size into the kernel
+    dr.scatter_reduce(dr.ReduceOp.Min, keys, key, pixel, active=inside, mode=dr.ReduceMode.Direct)
     dr.eval(keys)
     return keys
 

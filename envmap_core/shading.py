@@ -65,7 +65,9 @@ def refract(i, n, eta):
         Where total internal reflection happened.
     """
     cos_i = dr.dot(n, i)
-    k = 1 - eta * eta * dr.fma(-cos_i, cos_i, 1)
+    # k = 1 - eta^2 (1 - cos_i^2), written without the cancellation at eta = 1
+    eta2 = eta * eta
+    k = dr.fma(eta2, cos_i * cos_i, 1 - eta2)
     tir = k < 0
     t = dr.fma(i, eta, -n * dr.fma(eta, cos_i, dr.safe_sqrt(k)))
     t = dr.select(tir, reflect(-i, n), t)
