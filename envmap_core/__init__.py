@@ -7,5 +7,7 @@ It stands on its own: nothing here imports the ground-truth package ``compare``.
 """
 
 from .scene import SceneError, Scene, load_scene, parse_scene, dump_scene, with_overrides
+from .render import render
 
 __all__ = ["SceneError", "Scene", "load_scene", "parse_scene", "dump_scene", "with_overrides"]
+__all__ += ["render"]

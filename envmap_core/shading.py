@@ -116,7 +116,7 @@ def fresnel_schlick(cos_theta_i, eta):
 
     Same parameters as :func:`fresnel_exact`. ``cos`` is the cosine on the side of the lower
     index (the transmitted angle when the eye is inside the denser medium); 1 under total
-    internal reflection.
+    internal reflection, 0 when eta = 1 (as the exact formula).
     """
     r0 = ((eta - 1) / (eta + 1)) ** 2
     outside = cos_theta_i >= 0
@@ -129,7 +129,8 @@ def fresnel_schlick(cos_theta_i, eta):
     cos = dr.select(denser_side_is_incident, cos_t, dr.abs(cos_theta_i))
     m = 1 - cos
     r = dr.fma(1 - r0, (m * m) * (m * m) * m, r0)
-    return dr.select(tir, 1.0, r)
+    r = dr.select(tir, 1.0, r)
+    return dr.select(eta == 1, 0.0, r)      # no interface, no reflection (Schlick alone gives (1 - cos)^5)
 
 
 def fresnel(cos_theta_i, eta, mode: str):
