@@ -13,12 +13,16 @@ better: a value *above* a level trips it). A value equal to a level passes; NaN 
 
 Calibration
 -----------
-The cube-map methods are deterministic: a repeat render is bit-identical (the calibration renders
-each case twice and records the largest difference, 0.0), so the noise of a score is the noise of
-its *reference*. The deterministic reference integrator has no seed; its own variation is measured
-by rendering it on other sub-pixel grids (``ss`` of the base reference and the grids of
-``CALIBRATION_GRIDS`` around it) and scoring each method against each. From those samples
-(mean ``m``, sample standard deviation ``s``, largest deviation from the mean ``d``)::
+Both renderers are deterministic: a repeat render of a method is bit-identical (the calibration
+renders each case twice and records the largest difference: 0.0), and the reference integrator has
+no seed. What moves a score is *where* the pixels sample the scene: silhouettes, texel edges and
+the sampled features of the environment fall differently on another sub-pixel grid. The
+calibration measures that: it turns the camera by a fraction of a pixel (``CALIBRATION_SHIFTS``,
+in pixels; both renderers see the same turned camera, on the same ``ss x ss`` grid) and scores
+every case on each such view. (Scoring the ``ss = 2`` methods against references on *other* grids,
+ss 3, 4, 5, was tried first and rejected: it adds the mismatch of the two grids, a systematic error,
+to the noise -- a standard deviation of 15 to 27 dB on the near-exact cases.) From the samples of
+a case (mean ``m``, sample standard deviation ``s``, largest deviation from the mean ``d``)::
 
     warn margin = max(WARN_SIGMAS * s, d, WARN_FLOOR)        # 2 sigma, at least 0.5 dB / 0.005
     fail margin = max(FAIL_SIGMAS * s, d, FAIL_FLOOR)        # 3 sigma, at least 1.0 dB / 0.01
@@ -55,10 +59,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Mapping
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -70,6 +75,8 @@ __all__ = [
     "CaseKey", "Limit", "Entry", "Settings", "Calibration", "Thresholds", "Row", "Problem", "CheckResult",
     "parse_thresholds", "load_thresholds", "dump_thresholds", "write_thresholds",
     "limit_from_samples", "thresholds_from_samples", "compare", "format_table", "result_to_json",
+    "CALIBRATION_SHIFTS", "METHOD_REPEATS", "turned", "report_settings", "run_settings", "run_check", "calibrate",
+    "format_calibration",
 ]
 
 SCHEMA = 1
@@ -145,7 +152,7 @@ class Entry:
 @dataclass(frozen=True)
 class Settings:
     """What a set of values was measured at; two runs compare only when these agree."""
-    resolution: tuple[int, int]          # width, height, px
+    width: int | None                    # render width, px, each scene's aspect kept (None: the scene's own)
     ss: int                              # cube-map methods' sub-pixel grid, ss x ss per pixel
     integrator: str                      # ground truth: "deterministic" | "path"
     groundtruth_ss: int                  # ground truth's sub-pixel grid (deterministic) or spp (path)
@@ -153,7 +160,7 @@ class Settings:
     variant: str = ""                    # Mitsuba variant of the ground truth
     versions: Mapping[str, str] = field(default_factory=dict)   # package -> version
 
-    COMPARED = ("resolution", "ss", "integrator", "groundtruth_ss", "quick")
+    COMPARED = ("width", "ss", "integrator", "groundtruth_ss", "quick")
 
     def mismatches(self, other: "Settings") -> list[str]:
         """``key: this vs other`` for each compared setting that differs."""
@@ -164,7 +171,7 @@ class Settings:
 @dataclass(frozen=True)
 class Calibration:
     """How the margins were set, and the noise measured (for the record; the check reads the levels)."""
-    groundtruth_ss: tuple[int, ...] = ()     # reference grids scored against (the base one included)
+    shifts_px: tuple[tuple[float, float], ...] = ()   # views scored (camera turned by x, y pixels)
     method_repeats: int = 0                  # renders per case
     method_max_abs_diff: float = 0.0         # largest |difference| between repeat renders of a case
     warn_sigmas: float = WARN_SIGMAS
@@ -322,13 +329,10 @@ def _parse_root(data: dict, where: _Where, path: Path) -> Thresholds:
 
 
 def _parse_settings(table: dict, where: _Where) -> Settings:
-    _keys(table, ("resolution", "ss", "integrator", "groundtruth_ss"), ("quick", "variant", "versions"), where)
-    resolution = table["resolution"]
-    if not isinstance(resolution, list) or len(resolution) != 2:
-        (where / "resolution").fail(f"expected [width, height], got {_show(resolution)}")
-    resolution = tuple(_integer(v, where / "resolution" / i) for i, v in enumerate(resolution))
+    _keys(table, ("ss", "integrator", "groundtruth_ss"), ("width", "quick", "variant", "versions"), where)
+    width = _integer(table["width"], where / "width") if "width" in table else None
     versions = _table(table.get("versions", {}), where / "versions")
-    return Settings(resolution=resolution, ss=_integer(table["ss"], where / "ss"),
+    return Settings(width=width, ss=_integer(table["ss"], where / "ss"),
                     integrator=_string(table["integrator"], where / "integrator"),
                     groundtruth_ss=_integer(table["groundtruth_ss"], where / "groundtruth_ss"),
                     quick=_boolean(table.get("quick", True), where / "quick"),
@@ -342,10 +346,10 @@ def _parse_calibration(table: dict, where: _Where) -> Calibration:
     values = {}
     for name, value in table.items():
         at = where / name
-        if name == "groundtruth_ss":
-            if not isinstance(value, list):
-                at.fail(f"expected a list of integers, got {_show(value)}")
-            values[name] = tuple(_integer(v, at / i) for i, v in enumerate(value))
+        if name == "shifts_px":
+            if not isinstance(value, list) or not all(isinstance(v, list) and len(v) == 2 for v in value):
+                at.fail(f"expected a list of [x, y] pixel offsets, got {_show(value)}")
+            values[name] = tuple((_number(v[0], at / i), _number(v[1], at / i)) for i, v in enumerate(value))
         elif name == "method_repeats":
             values[name] = _integer(value, at, minimum=0)
         elif name in ("method_max_abs_diff", "warn_sigmas", "fail_sigmas"):
@@ -422,7 +426,8 @@ def dump_thresholds(thresholds: Thresholds) -> str:
     lines = [_HEADER, f"schema = {SCHEMA}", "",
              "[settings]   # what the values were measured at; a check at other settings is refused",
              f"quick = {_toml(s.quick)}",
-             f"resolution = {_toml(list(s.resolution))}   # width, height",
+             *([f"width = {s.width}   # px, every scene's aspect kept"] if s.width is not None else
+               ["# no width: every scene at its own resolution"]),
              f"ss = {s.ss}   # cube-map methods: ss x ss sub-pixels",
              f"integrator = {_toml(s.integrator)}   # ground truth",
              f"groundtruth_ss = {s.groundtruth_ss}   # ground truth's sub-pixel grid (deterministic) or spp (path)"]
@@ -431,7 +436,7 @@ def dump_thresholds(thresholds: Thresholds) -> str:
     if s.versions:
         lines.append(f"versions = {_toml(dict(s.versions))}")
     lines += ["", "[calibration]   # how the margins were set (see compare/check.py) and the noise measured",
-              f"groundtruth_ss = {_toml(list(c.groundtruth_ss))}   # reference grids each case was scored against",
+              f"shifts_px = {_toml([list(v) for v in c.shifts_px])}   # views scored: camera turned by [x, y] px",
               f"method_repeats = {c.method_repeats}   # renders of each case by the cube-map method",
               f"method_max_abs_diff = {_toml(float(c.method_max_abs_diff))}   # between those renders: deterministic",
               f"warn_sigmas = {_toml(float(c.warn_sigmas))}",
@@ -526,7 +531,7 @@ def limit_from_samples(metric: str, samples: Iterable[float], *, warn_sigmas: fl
 
 
 def thresholds_from_samples(samples: Mapping[CaseKey, Mapping[str, Iterable[float]]], settings: Settings, *,
-                            groundtruth_ss: Iterable[int] = (), method_repeats: int = 0,
+                            shifts_px: Iterable[tuple[float, float]] = (), method_repeats: int = 0,
                             method_max_abs_diff: float = 0.0, metrics: Iterable[str] = METRICS) -> Thresholds:
     """Thresholds for every case of ``samples`` (case -> metric -> calibration values)."""
     metrics = tuple(metrics)
@@ -534,7 +539,7 @@ def thresholds_from_samples(samples: Mapping[CaseKey, Mapping[str, Iterable[floa
                     for key in sorted(samples))
     sigmas = {m: [e.limits[m].sigma for e in entries] for m in metrics}
     calibration = Calibration(
-        groundtruth_ss=tuple(groundtruth_ss), method_repeats=method_repeats,
+        shifts_px=tuple((float(x), float(y)) for x, y in shifts_px), method_repeats=method_repeats,
         method_max_abs_diff=float(method_max_abs_diff),
         sigma_max={m: float(f"{max(v):.3g}") for m, v in sigmas.items() if v},
         sigma_median={m: float(f"{float(np.median(v)):.3g}") for m, v in sigmas.items() if v})
@@ -718,16 +723,214 @@ def result_to_json(result: CheckResult) -> dict:
 
 # ---------------------------------------------------------------------------- the run
 
-def progress_bar():
-    """A progress callback for the CLI (None: the run reports nothing)."""
-    return None
+# views of the calibration: the camera turned by (x, y) pixels (screen x right, y down); the first is the check's
+CALIBRATION_SHIFTS = ((0.0, 0.0), (0.25, 0.0), (0.0, 0.25), (0.25, 0.25), (-0.125, 0.375), (0.375, -0.125))
+METHOD_REPEATS = 2         # renders per case during calibration (their difference is recorded)
+VERSIONED = ("mitsuba", "drjit", "numpy", "scikit-image", "flip-evaluator")
 
 
-def run_check(thresholds: Thresholds, *, quick: bool, out_dir, progress=None) -> CheckResult:
-    """Render and score every case at ``thresholds``' settings, compare, write diff images of failures."""
-    raise InputError("check: rendering is not available yet")
+@dataclass(frozen=True)
+class _Measured:
+    """What one pass over the scenes gave: samples per view, and the images of the first view."""
+    samples: dict            # CaseKey -> metric -> [value per view]
+    images: dict             # CaseKey -> (reference, image, mask), first view
+    max_abs_diff: float      # largest |difference| between repeat renders of a case
+    variant: str
 
 
-def calibrate(*, quick: bool, out_dir, progress=None) -> Thresholds:
-    """Measure every case on several reference grids and derive thresholds from the spread."""
-    raise InputError("check --update: rendering is not available yet")
+def report_settings(quick: bool):
+    """The report's settings the check runs at: ``compare.report.QUICK`` or ``FULL``."""
+    from . import report
+    return report.QUICK if quick else report.FULL
+
+
+def run_settings(quick: bool, *, variant: str = "", settings=None) -> Settings:
+    """The :class:`Settings` of a run at the report's quick or full settings (or ``settings``, a
+    ``compare.report.ReportSettings``); the reference uses the methods' grid, as in the report."""
+    from importlib import metadata
+    settings = settings or report_settings(quick)
+    versions = {}
+    for name in VERSIONED:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return Settings(width=settings.width, ss=settings.ss, integrator="deterministic", groundtruth_ss=settings.ss,
+                    quick=settings.quick, variant=variant, versions=versions)
+
+
+def turned(scene, shift_px: tuple[float, float]):
+    """``scene`` with its camera turned so that the pixel grid moves by ``shift_px`` (x right, y down,
+    in pixels of the image centre): the same view sampled on a shifted grid."""
+    from envmap_core.camera import camera_frame
+    from envmap_core.scene import with_overrides
+    if shift_px == (0.0, 0.0):
+        return scene
+    frame = camera_frame(scene.camera)
+    distance = float(np.linalg.norm(np.subtract(scene.camera.target, scene.camera.origin)))
+    dx, dy = shift_px
+    dir_world = frame.forward + (dx * frame.right - dy * frame.up) / frame.focal
+    target = frame.origin + distance * dir_world / np.linalg.norm(dir_world)
+    return with_overrides(scene, {"camera.target": [float(v) for v in target]})
+
+
+def _cases(scene_paths, settings, backend):
+    """(scene at the run's width, [CaseKey]) per scene file: the report's enumeration."""
+    from envmap_core.scene import load_scene
+    from . import report
+    scenes = [report._resized(load_scene(path), settings.width) for path in scene_paths]
+    return [(scene, [CaseKey(scene.name, method, fresnel) for method, fresnel in report._variants(scene, backend)])
+            for scene in scenes]
+
+
+def _measure(scene_paths, settings, backend, *, shifts: Sequence[tuple[float, float]], repeats: int,
+             use_cache: bool, progress: bool | None) -> _Measured:
+    """Render every case on each view of ``shifts`` and score it against that view's reference; the
+    first view's cases are rendered ``repeats`` times and their images kept."""
+    from tqdm import tqdm
+    from . import metrics
+    cases = _cases(scene_paths, settings, backend)
+    bar = tqdm(total=len(shifts) * sum(1 + len(keys) for _, keys in cases), file=sys.stderr, unit="step",
+               dynamic_ncols=True, disable=not (sys.stderr.isatty() if progress is None else progress))
+    samples, images, max_abs_diff = {}, {}, 0.0
+    try:
+        for base, keys in cases:
+            for view, shift in enumerate(shifts):
+                scene = turned(base, shift)
+                # the ground truth (cached)
+                bar.set_description_str(f"{base.name}: ground truth"[:48])
+                reference = np.asarray(backend.reference(scene, settings.ss, use_cache)[0], np.float32)
+                bar.update(1)
+                # every method (and Fresnel mode), scored inside the mask of the scene's first render
+                mask = None
+                for key in keys:
+                    bar.set_description_str(key.id[:48])
+                    fresnel = key.fresnel or "exact"
+                    image, own_mask = backend.render(scene, key.method, settings.ss, fresnel)
+                    image = np.asarray(image, np.float32)
+                    for _ in range(repeats - 1 if view == 0 else 0):
+                        again = np.asarray(backend.render(scene, key.method, settings.ss, fresnel)[0])
+                        max_abs_diff = max(max_abs_diff, float(np.abs(again - image).max()))
+                    mask = np.asarray(own_mask, bool) if mask is None else mask
+                    scores = metrics.score(reference, image, mask=mask)
+                    for metric in METRICS:
+                        samples.setdefault(key, {}).setdefault(metric, []).append(scores[metric])
+                    if view == 0:
+                        images[key] = (reference, image, mask)
+                    bar.update(1)
+    finally:
+        bar.close()
+    return _Measured(samples, images, max_abs_diff, backend.variant())
+
+
+def run_check(thresholds: Thresholds, *, quick: bool = True, out_dir: str | os.PathLike = "reports/check",
+              scene_paths: Sequence[str | os.PathLike] | None = None, scenes_dir: str | os.PathLike = "scenes",
+              settings=None, backend=None, use_cache: bool = True, progress: bool | None = None) -> CheckResult:
+    """Render and score every case, compare with ``thresholds``, write a diff image per failing case.
+
+    Parameters
+    ----------
+    thresholds : Thresholds
+        The baseline (:func:`load_thresholds`).
+    quick : bool
+        Run at ``compare.report.QUICK`` (else ``FULL``); must match the baseline's settings.
+    out_dir : path
+        Receives, per failing case, ``<scene>__<method>[__<fresnel>].diff.png`` (|difference| of
+        the scored images, mean of R, G, B, viridis over 0..its maximum) beside ``.test.png`` and
+        ``.reference.png``.
+    scene_paths : sequence of path, optional
+        The scene files (default: every ``*.toml`` in ``scenes_dir``, as the report).
+    settings : compare.report.ReportSettings, optional
+        Other settings than the report's (tests).
+    backend : compare.report.Backend, optional
+        The renderers (default ``compare.report.default_backend()``, the reference through the cache).
+    use_cache : bool
+        Read and write the ground-truth cache.
+    progress : bool, optional
+        A tqdm bar on stderr; default: when stderr is a terminal.
+
+    Raises
+    ------
+    InputError
+        When the run's settings are not those the baseline was measured at.
+    """
+    from . import report
+    run = run_settings(quick, settings=settings)
+    mismatches = thresholds.settings.mismatches(run)
+    if mismatches:
+        name = thresholds.path.name if thresholds.path else "thresholds"
+        hint = "run `envmap-compare check --quick`" if thresholds.settings.quick and not run.quick else \
+            "run at the baseline's settings, or rewrite it with `check --update`"
+        raise InputError(f"{name}: settings: the baseline was measured at other settings "
+                         f"({'; '.join(mismatches)}, baseline vs this run): {hint}")
+    backend = backend or report.default_backend()
+    paths = report.scene_files(scene_paths or (), scenes_dir=scenes_dir)
+    measured = _measure(paths, settings or report_settings(quick), backend, shifts=CALIBRATION_SHIFTS[:1],
+                        repeats=1, use_cache=use_cache, progress=progress)
+    run = dataclasses.replace(run, variant=measured.variant)
+    values = {key: {m: v[0] for m, v in metric_samples.items()} for key, metric_samples in measured.samples.items()}
+    result = compare(values, thresholds, settings=run)
+    return _with_diff_images(result, measured.images, Path(out_dir))
+
+
+def _with_diff_images(result: CheckResult, images: Mapping, out_dir: Path) -> CheckResult:
+    """Write reference, test and |difference| PNGs of every failing case; name the diff in its problems."""
+    from envmap_core.image_io import write_image
+    from . import errormaps
+    written = {}
+    for key in result.failed_cases():
+        if key not in images:
+            continue
+        reference, image, _ = images[key]
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise InputError(f"{out_dir}: cannot create the output folder ({error.strerror})") from None
+        diff = errormaps.abs_difference(reference, image)
+        path = out_dir / f"{key.slug}.diff.png"
+        errormaps.write_map(path, diff, kind="absdiff", vmax=max(float(diff.max()), 1.0 / 255))
+        write_image(out_dir / f"{key.slug}.test.png", image)
+        write_image(out_dir / f"{key.slug}.reference.png", reference)
+        written[key] = str(path)
+    problems = tuple(dataclasses.replace(p, image=written[p.key]) if p.level == FAIL and p.key in written else p
+                     for p in result.problems)
+    return dataclasses.replace(result, problems=problems)
+
+
+def calibrate(*, quick: bool = True, scene_paths: Sequence[str | os.PathLike] | None = None,
+              scenes_dir: str | os.PathLike = "scenes", settings=None, backend=None, use_cache: bool = True,
+              shifts: Sequence[tuple[float, float]] = CALIBRATION_SHIFTS, progress: bool | None = None) -> Thresholds:
+    """Measure every case on several sub-pixel shifts of its view; thresholds from the spread.
+
+    Each case is scored on each view of ``shifts`` (the first must be (0, 0), the view the check
+    renders) against that view's reference; its first-view render is repeated ``METHOD_REPEATS``
+    times and the largest difference recorded (0 for the deterministic renderer). The levels are
+    :func:`limit_from_samples` of the scores. Other parameters as :func:`run_check`.
+    """
+    from . import report
+    shifts = tuple((float(x), float(y)) for x, y in shifts)
+    if not shifts or shifts[0] != (0.0, 0.0):
+        raise ValueError(f"the first shift must be (0, 0), the view the check renders; got {shifts[:1]}")
+    run = run_settings(quick, settings=settings)
+    backend = backend or report.default_backend()
+    paths = report.scene_files(scene_paths or (), scenes_dir=scenes_dir)
+    measured = _measure(paths, settings or report_settings(quick), backend, shifts=shifts, repeats=METHOD_REPEATS,
+                        use_cache=use_cache, progress=progress)
+    return thresholds_from_samples(measured.samples, dataclasses.replace(run, variant=measured.variant),
+                                   shifts_px=shifts, method_repeats=METHOD_REPEATS,
+                                   method_max_abs_diff=measured.max_abs_diff)
+
+
+def format_calibration(thresholds: Thresholds) -> str:
+    """The calibration as a plain-text table: mean, sigma and the two levels per case and metric."""
+    header = ("case", "metric", "mean", "sigma", "warn", "fail")
+    body = [(e.key.id, m, _format_value(m, limit.mean), f"{limit.sigma:.2g}" if limit.sigma is not None else "-",
+             _format_value(m, limit.warn), _format_value(m, limit.fail))
+            for e in sorted(thresholds.entries, key=lambda e: e.key) for m, limit in e.limits.items()]
+    widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
+    lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths))).rstrip()
+             for row in [header, tuple("-" * w for w in widths), *body]]
+    c = thresholds.calibration
+    lines += ["", f"{len(c.shifts_px)} views (camera turned by {', '.join(f'({x:g}, {y:g})' for x, y in c.shifts_px)}"
+                  f" px); {c.method_repeats} renders per case, largest difference between them {c.method_max_abs_diff:g}"]
+    return "\n".join(lines) + "\n"

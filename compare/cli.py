@@ -208,13 +208,13 @@ def _cmd_check(args) -> int:
 
     from . import check
     if args.update:
-        thresholds = check.calibrate(quick=args.quick, out_dir=args.out, progress=check.progress_bar())
+        thresholds = check.calibrate(quick=args.quick, scenes_dir=REPO_SCENES)
         check.write_thresholds(thresholds, args.thresholds)
         sys.stdout.write(check.format_calibration(thresholds))
         print(f"wrote {args.thresholds}")
         return 0
     thresholds = check.load_thresholds(args.thresholds)      # a malformed file stops here, before rendering
-    result = check.run_check(thresholds, quick=args.quick, out_dir=args.out, progress=check.progress_bar())
+    result = check.run_check(thresholds, quick=args.quick, out_dir=args.out, scenes_dir=REPO_SCENES)
     if args.json:
         print(json.dumps(check.result_to_json(result), indent=2))
     else:

@@ -4,9 +4,11 @@ Synthetic metric values first (no rendering); then the real check on one shipped
 resolution, degraded on purpose.
 """
 
+import dataclasses
 import json
 import math
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ from compare import check
 from compare.check import FAIL, OK, WARN, CaseKey, Limit, Settings
 from compare.errors import InputError
 
-SETTINGS = Settings(resolution=(32, 24), ss=1, integrator="deterministic", groundtruth_ss=3, quick=True,
+SETTINGS = Settings(width=32, ss=1, integrator="deterministic", groundtruth_ss=3, quick=True,
                     variant="llvm_ad_rgb", versions={"mitsuba": "3.9.1"})
 GLASS = CaseKey("glass_sphere", "per_pixel_eye", "exact")
 MIRROR = CaseKey("flat_mirror", "constant_eye")
@@ -30,7 +32,7 @@ def _thresholds(rng):
     samples = {GLASS: {"psnr_masked": _samples(rng, 30.0, 0.3), "ssim_masked": _samples(rng, 0.9, 0.001),
                        "flip_masked": _samples(rng, 0.1, 0.001)},
                MIRROR: {"psnr_masked": [20.0] * 3, "ssim_masked": [0.5] * 3, "flip_masked": [0.3] * 3}}
-    return check.thresholds_from_samples(samples, SETTINGS, groundtruth_ss=(3, 4, 5, 6), method_repeats=2)
+    return check.thresholds_from_samples(samples, SETTINGS, shifts_px=((0.0, 0.0), (0.25, 0.0)), method_repeats=2)
 
 
 def _write(tmp_path, text, name="thresholds.toml"):
@@ -118,7 +120,7 @@ _MALFORMED = [
     (lambda t: t.replace("schema = 1", "schema = 2"), "schema"),
     (lambda t: t.replace("schema = 1\n", ""), "missing key 'schema'"),
     (lambda t: t.replace('integrator = "deterministic"', "integrator = 3"), "settings.integrator"),
-    (lambda t: t.replace("resolution = [32, 24]", "resolution = [32]"), "settings.resolution"),
+    (lambda t: t.replace("width = 32", "width = 32.5"), "settings.width: expected an integer"),
     (lambda t: t.replace("psnr_masked = { warn", "psnr_masked = { wran"), "case[0].psnr_masked.wran"),
     (lambda t: t.replace('method = "constant_eye"', 'method = "constant_eye"\ncolour = 1'), "case[0].colour"),
     (lambda t: t.replace('scene = "flat_mirror"\n', ""), "case[0]: missing key 'scene'"),
@@ -209,8 +211,7 @@ def test13_other_versions_are_notes_not_warnings(rng):
     result = check.compare(measured, thresholds, settings=run)
     assert result.exit_code == 0
     assert [p.message for p in result.problems] == ["mitsuba 3.10.0, the baseline was measured with 3.9.1"]
-    assert SETTINGS.mismatches(Settings(**{**SETTINGS.__dict__, "resolution": (64, 64)})) == \
-        ["resolution [32, 24] vs [64, 64]"]
+    assert SETTINGS.mismatches(Settings(**{**SETTINGS.__dict__, "width": 64})) == ["width 32 vs 64"]
 
 
 def test14_table_and_json(rng):
@@ -228,4 +229,130 @@ def test14_table_and_json(rng):
     data = json.loads(json.dumps(result_to_json := check.result_to_json(result)))
     assert data["exit_code"] == 2 and len(data["rows"]) == 6
     assert data["problems"][0]["case"] == "flat_mirror/constant_eye"
-    assert data["settings"]["resolution"] == [32, 24] and result_to_json["status"] == FAIL
+    assert data["settings"]["width"] == 32 and result_to_json["status"] == FAIL
+
+
+# ---------------------------------------------------------------------------- the real check, degraded on purpose
+# Two shipped scenes at 48 px, one method each, calibrated on two views, in a private cache.
+
+TINY_SCENES = ("flat_mirror", "glass_sphere")
+
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from compare import report
+    cache = tmp_path_factory.mktemp("groundtruth")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("ENVMAP_CACHE", str(cache))
+        settings = report.ReportSettings(width=48, ss=1, ladder_spp=(), quick=True)
+        backend = dataclasses.replace(report.default_backend(), methods=("per_pixel_eye",), fresnel_modes=("exact",))
+        paths = [SCENES / f"{name}.toml" for name in TINY_SCENES]
+        baseline = check.calibrate(scene_paths=paths, settings=settings, backend=backend, shifts=((0.0, 0.0), (0.25, 0.25)),
+                                    progress=False)
+        yield {"settings": settings, "backend": backend, "paths": paths, "baseline": baseline}
+
+
+def _run(tiny, thresholds, tmp_path, *, backend=None):
+    return check.run_check(thresholds, scene_paths=tiny["paths"], settings=tiny["settings"],
+                           backend=backend or tiny["backend"], out_dir=tmp_path / "check", progress=False)
+
+
+def _degraded(backend, overrides, *, scene=None):
+    """``backend`` whose cube-map renders (only: the reference stays) see ``overrides`` on ``scene``."""
+    from envmap_core.scene import with_overrides
+
+    def render(s, method, ss, fresnel):
+        if scene is None or s.name == scene:
+            s = with_overrides(s, overrides)
+        return backend.render(s, method, ss, fresnel)
+    return dataclasses.replace(backend, render=render)
+
+
+def test15_the_baseline_passes_where_it_was_measured(tiny, tmp_path):
+    baseline = tiny["baseline"]
+    assert sorted(e.key.id for e in baseline.entries) == ["flat_mirror/per_pixel_eye",
+                                                          "glass_sphere/per_pixel_eye/exact"]
+    assert baseline.calibration.shifts_px == ((0.0, 0.0), (0.25, 0.25))
+    assert baseline.calibration.method_max_abs_diff == 0.0        # the cube-map renderer is deterministic
+    result = _run(tiny, baseline, tmp_path)
+    assert result.exit_code == 0, check.format_table(result)
+    assert len(result.rows) == 6 and not (tmp_path / "check").exists()   # no failure, no diff image
+
+
+def test16_a_4_texel_cube_face_fails_naming_the_case(tiny, tmp_path):
+    backend = _degraded(tiny["backend"], {"environment.face_size": 4}, scene="flat_mirror")
+    result = _run(tiny, tiny["baseline"], tmp_path, backend=backend)
+    assert result.exit_code == 2
+    assert result.failed_cases() == [CaseKey("flat_mirror", "per_pixel_eye")]
+    failures = [p for p in result.problems if p.level == FAIL]
+    assert any(p.metric == "psnr_masked" for p in failures)
+    for problem in failures:
+        assert problem.message.startswith(f"flat_mirror/per_pixel_eye: {problem.metric} ")
+        assert "below the fail level" in problem.message or "above the fail level" in problem.message
+    diff = tmp_path / "check" / "flat_mirror__per_pixel_eye.diff.png"
+    assert failures[0].image == str(diff) and diff.is_file()
+    import imageio.v3 as iio
+    assert iio.imread(diff).shape == (48, 48, 3)
+    table = check.format_table(result)
+    assert f"; diff: {diff}" in table and table.splitlines()[-1].endswith("(exit 2)")
+
+
+def test17_a_wrong_ior_fails_naming_the_case(tiny, tmp_path):
+    backend = _degraded(tiny["backend"], {"objects[0].material.ior": 1.2}, scene="glass_sphere")
+    result = _run(tiny, tiny["baseline"], tmp_path, backend=backend)
+    assert result.exit_code == 2
+    assert result.failed_cases() == [CaseKey("glass_sphere", "per_pixel_eye", "exact")]
+    assert (tmp_path / "check" / "glass_sphere__per_pixel_eye__exact.diff.png").is_file()
+
+
+def _edited(tiny, tmp_path, metric, warn, fail):
+    """The baseline written to a file, with the flat_mirror case's ``metric`` levels replaced, read back."""
+    text = check.dump_thresholds(tiny["baseline"])
+    entry = tiny["baseline"].entry(CaseKey("flat_mirror", "per_pixel_eye"))
+    limit = entry.limits[metric]
+    old = f"{metric} = {{ warn = {limit.warn!r}, fail = {limit.fail!r}"
+    assert text.count(old) == 1
+    path = _write(tmp_path, text.replace(old, f"{metric} = {{ warn = {warn!r}, fail = {fail!r}"))
+    return check.load_thresholds(path), limit.mean
+
+
+def test18_tightened_threshold_fails_loosened_passes(tiny, tmp_path):
+    mean = tiny["baseline"].entry(CaseKey("flat_mirror", "per_pixel_eye")).limits["psnr_masked"].mean
+    # tightened above what the method reaches: fail
+    tight, _ = _edited(tiny, tmp_path, "psnr_masked", mean + 2.0, mean + 1.0)
+    result = _run(tiny, tight, tmp_path)
+    assert result.exit_code == 2
+    (failure,) = [p for p in result.problems if p.level == FAIL]
+    assert failure.message.startswith("flat_mirror/per_pixel_eye: psnr_masked ")
+    assert f"below the fail level {mean + 1.0:.2f} dB" in failure.message
+    # only the warn level above it: exit 1
+    warned, _ = _edited(tiny, tmp_path, "psnr_masked", mean + 1.0, mean - 1.0)
+    assert _run(tiny, warned, tmp_path).exit_code == 1
+    # loosened: pass
+    loose, _ = _edited(tiny, tmp_path, "psnr_masked", mean - 10.0, mean - 20.0)
+    assert _run(tiny, loose, tmp_path).exit_code == 0
+    # FLIP, a maximum, tightened below the value: fail
+    flip_mean = tiny["baseline"].entry(CaseKey("flat_mirror", "per_pixel_eye")).limits["flip_masked"].mean
+    tight_flip, _ = _edited(tiny, tmp_path, "flip_masked", flip_mean / 2, flip_mean / 2)
+    assert _run(tiny, tight_flip, tmp_path).exit_code == 2
+
+
+def test19_other_settings_are_refused(tiny, tmp_path):
+    other = dataclasses.replace(tiny["baseline"], settings=dataclasses.replace(tiny["baseline"].settings, width=64))
+    with pytest.raises(InputError, match=r"settings: the baseline was measured at other settings \(width 64 vs 48"):
+        _run(tiny, other, tmp_path)
+
+
+def test20_a_removed_method_and_a_new_one_are_warnings(tiny, tmp_path):
+    # the thresholds know per_pixel_eye; the run has box_projected instead (on flat_mirror)
+    backend = dataclasses.replace(tiny["backend"], methods=("box_projected",))
+    result = check.run_check(tiny["baseline"], scene_paths=tiny["paths"][:1], settings=tiny["settings"],
+                             backend=backend, out_dir=tmp_path, progress=False)
+    messages = sorted(p.message for p in result.problems if p.level == WARN)
+    assert result.exit_code == 1
+    assert messages[0].startswith("flat_mirror/per_pixel_eye no longer exists")
+    assert messages[1].startswith("glass_sphere/per_pixel_eye/exact no longer exists")
+    assert messages[2].startswith("no threshold for flat_mirror/box_projected")
