@@ -297,25 +297,29 @@ class _Tracer:
         throughput = mi.Color3f(1.0)
         for depth in range(1, self.max_depth + 1):
             si = self.scene.ray_intersect(ray)
+            # one kernel for the intersection; everything below reads its stored result
+            dr.eval(si)
             # 1. emission of what the ray hit (for a miss: the distant environment, if any)
-            emitted = si.emitter(self.scene).eval(si)
-            _accumulate(result, origin, throughput * emitted)
-            if depth == self.max_depth:
-                break
+            contributions = [throughput * si.emitter(self.scene).eval(si)]
+            last = depth == self.max_depth
             valid = si.is_valid()
             bsdf = si.bsdf(ray)
             # 2. directional lights on diffuse lobes, with shadow rays
-            if self.lit:
-                for light in self.lights:
-                    _accumulate(result, origin, throughput * self._direct(si, bsdf, light, valid))
+            if self.lit and not last:
+                contributions += [throughput * self._direct(si, bsdf, light, valid) for light in self.lights]
             # 3. one branch per delta component
             branches = []
-            for component in range(self.components):
+            for component in ([] if last else range(self.components)):
                 ctx = mi.BSDFContext(mi.TransportMode.Radiance, int(mi.BSDFFlags.Delta), component)
                 bs, weight = bsdf.sample(ctx, si, 0.5, mi.Point2f(0.5, 0.5), valid)
                 weight = throughput * weight
                 keep = valid & (bs.pdf > 0) & (dr.max(weight) > self.eps)
                 branches.append((keep, si.spawn_ray(si.to_world(bs.wo)), weight))
+            dr.eval(contributions, [(keep, next_ray.o, next_ray.d, weight) for keep, next_ray, weight in branches])
+            for value in contributions:
+                _accumulate(result, origin, value)
+            if last:
+                break
             ray, throughput, origin = _compact(branches, origin)
             if ray is None:
                 break
@@ -338,7 +342,8 @@ class _Tracer:
 
 def _accumulate(result: np.ndarray, origin, value) -> None:
     """result[origin[i]] += value[i], summed in a fixed order on the host (same bits every run)."""
-    value = np.asarray(value, np.float64)          # [3, N]
+    # component by component: flat drjit arrays convert to numpy without a copy loop
+    value = np.stack([np.asarray(value[k], np.float64) for k in range(3)])     # [3, N]
     index = np.asarray(origin, np.int64)
     nonzero = np.flatnonzero(value.any(axis=0))
     if nonzero.size == 0:
@@ -372,7 +377,7 @@ def _concat(kind, values):
     """Concatenate drjit arrays of one type (3-vectors component-wise)."""
     if kind is mi.UInt32:
         return mi.UInt32(np.concatenate([np.asarray(v) for v in values]))
-    return kind(*(mi.Float(np.concatenate([np.asarray(v)[k] for v in values])) for k in range(3)))
+    return kind(*(mi.Float(np.concatenate([np.asarray(v[k]) for v in values])) for k in range(3)))
 
 
 def _vector(kind, array: np.ndarray):
