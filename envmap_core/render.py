@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import drjit as dr
 import numpy as np
 
-from .backend import backend, to_numpy
+from .backend import backend
 from .camera import CameraFrame, camera_frame
 from .cubemap import CubeMap
 from .environment import environment_cubemap
@@ -192,8 +192,9 @@ class Renderer:
         timings["shade"] = time.perf_counter() - mark
         mark = time.perf_counter()
         height, width = frame.height, frame.width
-        image_np = to_numpy(image).reshape(height, width, 3).astype(np.float32, copy=False)
-        coverage_np = to_numpy(coverage).reshape(height, width).astype(np.float32, copy=False)
+        image_np = np.stack([channel.numpy() for channel in (image.x, image.y, image.z)], axis=-1)
+        image_np = image_np.reshape(height, width, 3)
+        coverage_np = np.array(coverage.numpy(), dtype=np.float32).reshape(height, width)
         timings["readback"] = time.perf_counter() - mark
         timings["setup"] = 0.0
         timings["total"] = time.perf_counter() - start
