@@ -48,6 +48,12 @@ The loader is strict: a TOML syntax error, an unknown key, a wrong type, a missi
 level on the wrong side of its fail level or a duplicate case raises
 :class:`~compare.errors.InputError` whose one-line message names the file and the key path.
 
+The levels are one-sided: a score that moves *towards* the reference passes. A score better than
+the baseline's mean by more than its warn margin is shown as ``better`` with a note (exit code
+unchanged): a method far from the truth can move closer by a bug -- on ``glass_sphere`` the
+single-interface refraction scores better with a wrong ``ior = 2.4`` than with the true 1.5 --
+so such a jump deserves a look, and a rewrite of the baseline to keep the check tight.
+
 Entries that do not match what is run are *warnings*, not errors: a case rendered without an
 entry gives ``no threshold for <case>``, an entry for a scene, method or mode that no longer
 exists gives ``<case> no longer exists``. Running at other settings than the file's is an error
@@ -71,7 +77,7 @@ from .errors import InputError
 
 __all__ = [
     "SCHEMA", "METRICS", "DIRECTIONS", "WARN_SIGMAS", "FAIL_SIGMAS", "WARN_FLOOR", "FAIL_FLOOR",
-    "DECIMALS", "OK", "WARN", "FAIL", "NOTE", "EXIT_CODES",
+    "DECIMALS", "PSNR_CAP", "OK", "BETTER", "WARN", "FAIL", "NOTE", "EXIT_CODES",
     "CaseKey", "Limit", "Entry", "Settings", "Calibration", "Thresholds", "Row", "Problem", "CheckResult",
     "parse_thresholds", "load_thresholds", "dump_thresholds", "write_thresholds",
     "limit_from_samples", "thresholds_from_samples", "compare", "format_table", "result_to_json",
@@ -92,6 +98,7 @@ DECIMALS = {"psnr": 2, "ssim": 4, "flip": 4, "relmse": 4}                  # lev
 PSNR_CAP = 100.0          # dB: an identical pair (inf dB) calibrates as this
 
 OK, WARN, FAIL, NOTE = "ok", "warn", "fail", "note"
+BETTER = "better"          # a row's status: passes, and beats the baseline by more than the warn margin (a note)
 EXIT_CODES = {OK: 0, WARN: 1, FAIL: 2}                     # OpenImageIO idiff's
 
 
@@ -140,6 +147,15 @@ class Limit:
             return FAIL
         worse = (lambda level: value < level) if self.direction == "min" else (lambda level: value > level)
         return FAIL if worse(self.fail) else WARN if worse(self.warn) else OK
+
+    def better(self, value: float) -> bool:
+        """True when ``value`` lies beyond ``mean`` on the good side by more than the warn margin."""
+        if self.mean is None or not math.isfinite(self.mean) or math.isnan(value):
+            return False
+        margin = abs(self.mean - self.warn)
+        if self.direction == "min":
+            return value > self.mean + margin and not (_family(self.metric) == "psnr" and self.mean >= PSNR_CAP)
+        return value < self.mean - margin
 
 
 @dataclass(frozen=True)
@@ -556,7 +572,7 @@ class Row:
     value: float
     warn: float | None
     fail: float | None
-    status: str                  # OK, WARN, FAIL, or "-" without a threshold
+    status: str                  # OK, BETTER, WARN, FAIL, or "-" without a threshold
 
 
 @dataclass(frozen=True)
@@ -639,8 +655,15 @@ def compare(measured: Mapping[CaseKey, Mapping[str, float]], thresholds: Thresho
                 continue
             value = float(values[metric])
             status = limit.status(value)
+            if status == OK and limit.better(value):
+                status = BETTER
+                problems.append(Problem(NOTE, f"{key.id}: {metric} {_format_value(metric, value)}{_unit(metric)} is "
+                                              f"better than the baseline's {_format_value(metric, limit.mean)} by more "
+                                              f"than the warn margin: an improvement, or a changed method that "
+                                              f"happens to score better; rewrite the baseline to keep the check tight",
+                                        key, metric))
             rows.append(Row(key, metric, value, limit.warn, limit.fail, status))
-            if status != OK:
+            if status in (WARN, FAIL):
                 level = limit.fail if status == FAIL else limit.warn
                 side = "below" if limit.direction == "min" else "above"
                 other = f"warn {_format_value(metric, limit.warn)}" if status == FAIL else \

@@ -175,6 +175,12 @@ def test10_limit_status_sides():
         [OK, OK, WARN, WARN, FAIL, FAIL, OK]
     flip = Limit("flip_masked", warn=0.1, fail=0.2)
     assert [flip.status(v) for v in (0.05, 0.1, 0.15, 0.2, 0.25, math.nan)] == [OK, OK, WARN, WARN, FAIL, FAIL]
+    # better than the mean by more than the warn margin (0.5 dB, 0.02)
+    psnr = Limit("psnr_masked", warn=30.0, fail=29.0, mean=30.5)
+    assert [psnr.better(v) for v in (30.9, 31.0, 31.1, math.nan)] == [False, False, True, False]
+    flip = Limit("flip_masked", warn=0.12, fail=0.13, mean=0.1)
+    assert [flip.better(v) for v in (0.09, 0.079, 0.2)] == [False, True, False]
+    assert not Limit("psnr_masked", warn=30.0, fail=29.0).better(99.0)      # no mean: no note
 
 
 def test11_exit_codes_follow_idiff():
@@ -248,7 +254,7 @@ def tiny(tmp_path_factory):
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("ENVMAP_CACHE", str(cache))
         settings = report.ReportSettings(width=48, ss=1, ladder_spp=(), quick=True)
-        backend = dataclasses.replace(report.default_backend(), methods=("per_pixel_eye",), fresnel_modes=("exact",))
+        backend = dataclasses.replace(report.default_backend(), methods=("box_projected",), fresnel_modes=("exact",))
         paths = [SCENES / f"{name}.toml" for name in TINY_SCENES]
         baseline = check.calibrate(scene_paths=paths, settings=settings, backend=backend, shifts=((0.0, 0.0), (0.25, 0.25)),
                                     progress=False)
@@ -273,8 +279,8 @@ def _degraded(backend, overrides, *, scene=None):
 
 def test15_the_baseline_passes_where_it_was_measured(tiny, tmp_path):
     baseline = tiny["baseline"]
-    assert sorted(e.key.id for e in baseline.entries) == ["flat_mirror/per_pixel_eye",
-                                                          "glass_sphere/per_pixel_eye/exact"]
+    assert sorted(e.key.id for e in baseline.entries) == ["flat_mirror/box_projected",
+                                                          "glass_sphere/box_projected/exact"]
     assert baseline.calibration.shifts_px == ((0.0, 0.0), (0.25, 0.25))
     assert baseline.calibration.method_max_abs_diff == 0.0        # the cube-map renderer is deterministic
     result = _run(tiny, baseline, tmp_path)
@@ -286,14 +292,15 @@ def test16_a_4_texel_cube_face_fails_naming_the_case(tiny, tmp_path):
     backend = _degraded(tiny["backend"], {"environment.face_size": 4}, scene="flat_mirror")
     result = _run(tiny, tiny["baseline"], tmp_path, backend=backend)
     assert result.exit_code == 2
-    assert result.failed_cases() == [CaseKey("flat_mirror", "per_pixel_eye")]
+    assert result.failed_cases() == [CaseKey("flat_mirror", "box_projected")]
     failures = [p for p in result.problems if p.level == FAIL]
-    assert any(p.metric == "psnr_masked" for p in failures)
+    assert {p.metric for p in failures} == {"psnr_masked", "ssim_masked", "flip_masked"}
     for problem in failures:
-        assert problem.message.startswith(f"flat_mirror/per_pixel_eye: {problem.metric} ")
-        assert "below the fail level" in problem.message or "above the fail level" in problem.message
-    diff = tmp_path / "check" / "flat_mirror__per_pixel_eye.diff.png"
+        assert problem.message.startswith(f"flat_mirror/box_projected: {problem.metric} ")
+        assert " the fail level " in problem.message
+    diff = tmp_path / "check" / "flat_mirror__box_projected.diff.png"
     assert failures[0].image == str(diff) and diff.is_file()
+    assert (tmp_path / "check" / "flat_mirror__box_projected.test.png").is_file()
     import imageio.v3 as iio
     assert iio.imread(diff).shape == (48, 48, 3)
     table = check.format_table(result)
@@ -301,58 +308,68 @@ def test16_a_4_texel_cube_face_fails_naming_the_case(tiny, tmp_path):
 
 
 def test17_a_wrong_ior_fails_naming_the_case(tiny, tmp_path):
-    backend = _degraded(tiny["backend"], {"objects[0].material.ior": 1.2}, scene="glass_sphere")
+    # the classic refraction bug, eta inverted (1 / 1.5), in the cube-map renderer only
+    backend = _degraded(tiny["backend"], {"objects[0].material.ior": 1 / 1.5}, scene="glass_sphere")
     result = _run(tiny, tiny["baseline"], tmp_path, backend=backend)
     assert result.exit_code == 2
-    assert result.failed_cases() == [CaseKey("glass_sphere", "per_pixel_eye", "exact")]
-    assert (tmp_path / "check" / "glass_sphere__per_pixel_eye__exact.diff.png").is_file()
+    assert result.failed_cases() == [CaseKey("glass_sphere", "box_projected", "exact")]
+    assert any(p.message.startswith("glass_sphere/box_projected/exact: flip_masked ") for p in result.problems
+               if p.level == FAIL)
+    assert (tmp_path / "check" / "glass_sphere__box_projected__exact.diff.png").is_file()
+
+
+def test18_a_wrong_ior_that_scores_better_is_a_note(tiny, tmp_path):
+    # single-interface refraction is far from the two-interface truth; a higher ior happens to come
+    # closer: the one-sided levels pass it, the note says that the scores moved
+    backend = _degraded(tiny["backend"], {"objects[0].material.ior": 2.4}, scene="glass_sphere")
+    result = _run(tiny, tiny["baseline"], tmp_path, backend=backend)
+    assert result.exit_code == 0
+    notes = [p for p in result.problems if p.level == check.NOTE and p.key is not None]
+    assert notes and all(p.key.scene == "glass_sphere" and "better than the baseline" in p.message for p in notes)
+    assert check.BETTER in check.format_table(result)
 
 
 def _edited(tiny, tmp_path, metric, warn, fail):
     """The baseline written to a file, with the flat_mirror case's ``metric`` levels replaced, read back."""
     text = check.dump_thresholds(tiny["baseline"])
-    entry = tiny["baseline"].entry(CaseKey("flat_mirror", "per_pixel_eye"))
-    limit = entry.limits[metric]
+    limit = tiny["baseline"].entry(CaseKey("flat_mirror", "box_projected")).limits[metric]
     old = f"{metric} = {{ warn = {limit.warn!r}, fail = {limit.fail!r}"
     assert text.count(old) == 1
-    path = _write(tmp_path, text.replace(old, f"{metric} = {{ warn = {warn!r}, fail = {fail!r}"))
-    return check.load_thresholds(path), limit.mean
+    return check.load_thresholds(_write(tmp_path, text.replace(old, f"{metric} = {{ warn = {warn!r}, fail = {fail!r}")))
 
 
-def test18_tightened_threshold_fails_loosened_passes(tiny, tmp_path):
-    mean = tiny["baseline"].entry(CaseKey("flat_mirror", "per_pixel_eye")).limits["psnr_masked"].mean
-    # tightened above what the method reaches: fail
-    tight, _ = _edited(tiny, tmp_path, "psnr_masked", mean + 2.0, mean + 1.0)
-    result = _run(tiny, tight, tmp_path)
+def test19_tightened_threshold_fails_loosened_passes(tiny, tmp_path):
+    key = CaseKey("flat_mirror", "box_projected")
+    values = {r.metric: r.value for r in _run(tiny, tiny["baseline"], tmp_path).rows if r.key == key}
+    psnr = round(values["psnr_masked"], 2)
+    # tightened above what the method reaches: fail, naming case, metric, value and level
+    result = _run(tiny, _edited(tiny, tmp_path, "psnr_masked", psnr + 2.0, psnr + 1.0), tmp_path)
     assert result.exit_code == 2
     (failure,) = [p for p in result.problems if p.level == FAIL]
-    assert failure.message.startswith("flat_mirror/per_pixel_eye: psnr_masked ")
-    assert f"below the fail level {mean + 1.0:.2f} dB" in failure.message
+    assert failure.message.startswith(f"flat_mirror/box_projected: psnr_masked {values['psnr_masked']:.2f} dB below "
+                                      f"the fail level {psnr + 1.0:.2f} dB")
     # only the warn level above it: exit 1
-    warned, _ = _edited(tiny, tmp_path, "psnr_masked", mean + 1.0, mean - 1.0)
-    assert _run(tiny, warned, tmp_path).exit_code == 1
+    assert _run(tiny, _edited(tiny, tmp_path, "psnr_masked", psnr + 1.0, psnr - 1.0), tmp_path).exit_code == 1
     # loosened: pass
-    loose, _ = _edited(tiny, tmp_path, "psnr_masked", mean - 10.0, mean - 20.0)
-    assert _run(tiny, loose, tmp_path).exit_code == 0
+    assert _run(tiny, _edited(tiny, tmp_path, "psnr_masked", psnr - 10.0, psnr - 20.0), tmp_path).exit_code == 0
     # FLIP, a maximum, tightened below the value: fail
-    flip_mean = tiny["baseline"].entry(CaseKey("flat_mirror", "per_pixel_eye")).limits["flip_masked"].mean
-    tight_flip, _ = _edited(tiny, tmp_path, "flip_masked", flip_mean / 2, flip_mean / 2)
-    assert _run(tiny, tight_flip, tmp_path).exit_code == 2
+    flip = values["flip_masked"]
+    assert _run(tiny, _edited(tiny, tmp_path, "flip_masked", flip / 2, flip / 2), tmp_path).exit_code == 2
 
 
-def test19_other_settings_are_refused(tiny, tmp_path):
+def test20_other_settings_are_refused(tiny, tmp_path):
     other = dataclasses.replace(tiny["baseline"], settings=dataclasses.replace(tiny["baseline"].settings, width=64))
     with pytest.raises(InputError, match=r"settings: the baseline was measured at other settings \(width 64 vs 48"):
         _run(tiny, other, tmp_path)
 
 
-def test20_a_removed_method_and_a_new_one_are_warnings(tiny, tmp_path):
-    # the thresholds know per_pixel_eye; the run has box_projected instead (on flat_mirror)
-    backend = dataclasses.replace(tiny["backend"], methods=("box_projected",))
+def test21_a_removed_method_and_a_new_one_are_warnings(tiny, tmp_path):
+    # the thresholds know box_projected; the run has per_pixel_eye instead (on flat_mirror only)
+    backend = dataclasses.replace(tiny["backend"], methods=("per_pixel_eye",))
     result = check.run_check(tiny["baseline"], scene_paths=tiny["paths"][:1], settings=tiny["settings"],
                              backend=backend, out_dir=tmp_path, progress=False)
     messages = sorted(p.message for p in result.problems if p.level == WARN)
     assert result.exit_code == 1
-    assert messages[0].startswith("flat_mirror/per_pixel_eye no longer exists")
-    assert messages[1].startswith("glass_sphere/per_pixel_eye/exact no longer exists")
-    assert messages[2].startswith("no threshold for flat_mirror/box_projected")
+    assert messages[0].startswith("flat_mirror/box_projected no longer exists")
+    assert messages[1].startswith("glass_sphere/box_projected/exact no longer exists")
+    assert messages[2].startswith("no threshold for flat_mirror/per_pixel_eye")
