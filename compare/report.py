@@ -67,7 +67,9 @@ class ReportSettings:
         return dataclasses.asdict(self)
 
 
-FULL = ReportSettings(width=384)
+# full: 192 px wide (the shipped scenes are 256^2): the 1024-spp rung at 256^2 takes 40-85 s a scene on
+# 2 cores, too slow for the 10-minute budget; ss 4 as the ground truth's default
+FULL = ReportSettings(width=192, ss=4)
 QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True)
 
 
@@ -90,11 +92,11 @@ class Backend:
 def default_backend() -> Backend:
     """The cube-map renderer (``envmap_core.render``) and the Mitsuba ground truth (``compare.groundtruth``),
     the reference read from and written to the ground-truth cache (``compare.cache``)."""
-    from envmap_core import render as cubemap_render
+    from envmap_core.render import FRESNEL_MODES, METHODS, render as render_cubemap
     from . import groundtruth
 
     def render(scene, method, ss, fresnel):
-        result = cubemap_render.render(scene, method=method, ss=ss, fresnel=fresnel)
+        result = render_cubemap(scene, method=method, ss=ss, fresnel=fresnel)
         return result.image, result.mask
 
     def reference(scene, ss, use_cache):
@@ -107,7 +109,7 @@ def default_backend() -> Backend:
         import mitsuba as mi
         return mi.variant() or "none"
 
-    return Backend(tuple(cubemap_render.METHODS), tuple(cubemap_render.FRESNEL_MODES), render, reference,
+    return Backend(tuple(METHODS), tuple(FRESNEL_MODES), render, reference,
                    render_path, variant)
 
 
@@ -217,7 +219,10 @@ def _report_scene(scene: Scene, out_dir: Path, settings: ReportSettings, backend
     for slug, (flip_map, diff) in diffs.items():
         errormaps.write_map(folder / f"{slug}.flip.png", flip_map, kind="flip")
         errormaps.write_map(folder / f"{slug}.absdiff.png", diff, kind="absdiff", vmax=vmax)
-        errormaps.write_figure(folder / f"{slug}.flip.figure.png", flip_map, kind="flip", title=f"{scene.name}: {slug}")
+    for entry in entries:           # figures with colour bars, for the cube-map methods
+        flip_map = diffs[entry["slug"]][0]
+        errormaps.write_figure(folder / f"{entry['slug']}.flip.figure.png", flip_map, kind="flip",
+                               title=f"{scene.name}: {entry['label']}")
     errormaps.write_colorbar(folder / "flip.colorbar.png", kind="flip")
     errormaps.write_colorbar(folder / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
     _write_png(folder / "mask.png", np.repeat(mask[..., None], 3, -1).astype(np.float32))
@@ -508,15 +513,16 @@ def _html(document: dict) -> str:
 def _viewer_items(result: dict) -> list[dict]:
     name = result["name"]
     items = [{"label": "reference (Mitsuba)", "src": f"{name}/reference.png", "flip": None, "absdiff": None,
-              "kind": "reference"}]
+              "kind": "reference", "figure": None}]
     for e in result["methods"]:
         items.append({"label": e["label"], "src": f"{name}/{e['slug']}.png", "flip": f"{name}/{e['slug']}.flip.png",
                       "absdiff": f"{name}/{e['slug']}.absdiff.png", "kind": "method",
-                      "psnr_masked": e["psnr_masked"], "flip_masked": e["flip_masked"]})
+                      "psnr_masked": e["psnr_masked"], "flip_masked": e["flip_masked"],
+                      "figure": f"{name}/{e['slug']}.flip.figure.png"})
     for e in result["ladder"]:
         items.append({"label": e["label"], "src": f"{name}/{e['slug']}.png", "flip": f"{name}/{e['slug']}.flip.png",
                       "absdiff": f"{name}/{e['slug']}.absdiff.png", "kind": "path",
-                      "psnr_masked": e["psnr_masked"], "flip_masked": e["flip_masked"]})
+                      "psnr_masked": e["psnr_masked"], "flip_masked": e["flip_masked"], "figure": None})
     return items
 
 
@@ -596,9 +602,10 @@ reference: Mitsuba, {_e(gt['integrator'])} integrator, {gt_time}; object mask: {
   <div class="panels">
     <figure><div class="frame"><img class="main" alt="selected image" src="{name}/reference.png"></div>
       <figcaption class="caption main-caption">reference</figcaption></figure>
-    <figure><div class="frame"><img class="flip" alt="FLIP error map"></div>
-      <figcaption>FLIP error <img class="bar" alt="FLIP colour bar" src="{name}/flip.colorbar.png"></figcaption></figure>
-    <figure><div class="frame"><img class="absdiff" alt="absolute difference map"></div>
+    <figure><div class="frame"><img class="flip" alt="FLIP error map"><span class="placeholder" hidden>the reference: no error map</span></div>
+      <figcaption>FLIP error <a class="figure-link" hidden>(figure with colour bar)</a>
+      <img class="bar" alt="FLIP colour bar" src="{name}/flip.colorbar.png"></figcaption></figure>
+    <figure><div class="frame"><img class="absdiff" alt="absolute difference map"><span class="placeholder" hidden>the reference: no error map</span></div>
       <figcaption>|difference| <img class="bar" alt="difference colour bar" src="{name}/absdiff.colorbar.png"></figcaption></figure>
   </div>
 </div>
@@ -612,7 +619,10 @@ reference: Mitsuba, {_e(gt['integrator'])} integrator, {gt_time}; object mask: {
 <h3>Equal time: what path tracing reaches in the time each method takes</h3>
 <table class="equal"><thead><tr><th>method</th><th>time</th><th>masked PSNR</th><th>path tracing, same time: masked PSNR</th>
 <th>spp</th><th>path-tracing time for the method's PSNR</th></tr></thead><tbody>{equal_rows}</tbody></table>
-<p class="note">Interpolated on the ladder in log time; “≥” past the ladder's last rung.</p>
+<p class="note">Interpolated on the ladder in log time; “≥” past the ladder's last rung. Path-tracing times
+include Mitsuba's scene construction, as the cube-map times include the renderer's set-up. The ladder levels off
+where the reference's {result['ss']}×{result['ss']} sub-pixel grid differs from the pixel integral that path
+tracing converges to.</p>
 <figure class="chart"><img src="charts/{name}.png" alt="accuracy against time, {name}">
 <figcaption>Masked PSNR and FLIP against time (<a href="charts/{name}.svg">SVG</a>).</figcaption></figure>
 <details><summary>Resolved scene (TOML, digest <code>{_e(result['digest'][:12])}</code>)</summary><pre class="toml">{_e(result['toml'])}</pre></details>

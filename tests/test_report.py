@@ -129,7 +129,7 @@ def test02_page_is_offline_and_complete(synthetic_report):
     # the data of the viewer reference files that exist, too
     data = json.loads(re.search(r'<script id="report-data" type="application/json">(.*?)</script>', text, re.S).group(1))
     sources = [item[key] for scene in data.values() for item in scene["items"]
-               for key in ("src", "flip", "absdiff") if item[key]]
+               for key in ("src", "flip", "absdiff", "figure") if item[key]]
     assert sources and all((index.parent / src).is_file() for src in sources)
     assert len(data["mirror_ball"]["items"]) == 1 + 3 + 3       # reference, 3 methods, 3 rungs
     assert len(data["glass_ball"]["items"]) == 1 + 9 + 3        # ... 3 methods x 3 Fresnel modes
@@ -205,7 +205,7 @@ def test08_cli_report_bad_input(tmp_path, capsys):
 
 def _real_renderers_available() -> bool:
     try:
-        from envmap_core import render  # noqa: F401
+        from envmap_core.render import render  # noqa: F401
         from compare import groundtruth  # noqa: F401
     except ImportError:
         return False

@@ -17,6 +17,7 @@
     this.root = section.querySelector(".viewer");
     this.items = data[scene].items;
     this.width = data[scene].width;
+    this.height = data[scene].height;
     this.index = 0;
     this.holding = false;
     this.main = this.root.querySelector("img.main");
@@ -29,6 +30,7 @@
     this.rows = section.querySelectorAll("table.metrics tbody tr");
     this.frames = this.root.querySelectorAll(".frame");
     this.buttons = [];
+    this.figureLink = this.root.querySelector("a.figure-link");
 
     var box = this.root.querySelector(".buttons");
     this.items.forEach(function (item, i) {
@@ -61,8 +63,9 @@
     });
     section.addEventListener("mouseenter", function () { self.activate(); });
     this.root.addEventListener("focusin", function () { self.activate(); });
+    this.placeholders = this.root.querySelectorAll(".placeholder");
     this.setZoom(Math.max(1, Math.floor(360 / Math.max(1, this.width))));
-    this.show(0);
+    this.show(this.items.length > 1 ? 1 : 0);     // the first method: its error maps show at once
   }
 
   Viewer.prototype.activate = function () {
@@ -80,6 +83,11 @@
     this.main.alt = item.label;
     setMap(this.flip, item.flip);
     setMap(this.absdiff, item.absdiff);
+    Array.prototype.forEach.call(this.placeholders, function (p) { p.hidden = !!item.flip; });
+    if (this.figureLink) {
+      if (item.figure) { this.figureLink.href = item.figure; this.figureLink.hidden = false; }
+      else { this.figureLink.hidden = true; }
+    }
     var scores = item.kind === "reference" ? "" :
       " — masked PSNR " + fixed(item.psnr_masked, 2) + " dB, masked FLIP " + fixed(item.flip_masked, 4);
     this.caption.textContent = (i + 1) + "/" + n + ": " + item.label + scores;
@@ -93,7 +101,8 @@
   Viewer.prototype.setZoom = function (zoom) {
     this.zoom = Math.min(32, Math.max(1, Math.round(zoom)));
     var width = this.width * this.zoom + "px";
-    [this.main, this.flip, this.absdiff].forEach(function (img) { img.style.width = width; });
+    var height = this.height * this.zoom + "px";
+    [this.main, this.flip, this.absdiff].forEach(function (img) { img.style.width = width; img.style.height = height; });
     var z = this.zoom;
     this.root.querySelectorAll("[data-zoom]").forEach(function (button) {
       button.classList.toggle("selected", Number(button.getAttribute("data-zoom")) === z);
@@ -166,7 +175,7 @@
     document.querySelectorAll("img[src]").forEach(function (img) { sources[img.getAttribute("src")] = true; });
     Object.keys(data).forEach(function (scene) {
       data[scene].items.forEach(function (item) {
-        [item.src, item.flip, item.absdiff].forEach(function (src) { if (src) { sources[src] = true; } });
+        [item.src, item.flip, item.absdiff, item.figure].forEach(function (src) { if (src) { sources[src] = true; } });
       });
     });
     var result = { images: 0, broken: [], in_page: 0, in_page_broken: [], switched: false, before: null, after: null,
