@@ -118,7 +118,7 @@ def _slope(x, y) -> float | None:
 # --------------------------------------------------------------------------- subprocesses
 
 _COLD_SNIPPET = """
-import json, resource, sys, time
+import json, sys, time
 from envmap_core.bench import gl_peer_scene
 from envmap_core.render import Renderer
 method, resolution = sys.argv[1], int(sys.argv[2])
@@ -126,8 +126,10 @@ renderer = Renderer(gl_peer_scene(resolution))
 result = renderer.render(method)
 warm = renderer.render(method)
 import drjit as dr
+# VmHWM, not ru_maxrss: Linux carries the parent's maximum over into a child's ru_maxrss
+peak_kb = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM"))
 print(json.dumps({"cold_ms": 1e3 * result.timings["total"], "second_ms": 1e3 * warm.timings["total"],
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+                  "peak_rss_mb": peak_kb / 1024}))
 """
 
 
