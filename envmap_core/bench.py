@@ -5,7 +5,8 @@ read-back to numpy; the scene's upload is done once, outside the frames, like a 
 renderer's) for every method:
 
 - the OpenGL peer's scene (:func:`gl_peer_scene`) at 512^2, against the peer renderer run as a
-  subprocess in the same run, with a PSNR of our image against the peer's on the teapot;
+  subprocess in the same run (interleaved rounds, best round of each side), with a PSNR of our
+  image against the peer's on the teapot;
 - pixel scaling: the teapot (16 x 16 quads per patch) and a sphere of similar triangle count at
   256^2, 512^2 and 1024^2;
 - triangle scaling: spheres of about 1k to 1M triangles at 512^2;
@@ -227,7 +228,7 @@ def run_bench(*, quick: bool = False, gl_peer: str | Path | None = None, frames:
     out["gl_peer_scene"] = {"description": "teapot 16x16 quads per patch, scale 0.5, camera (0,1,6)->(0,0.5,0), "
                                            "fov 40, procedural gradient cube map 256, mirror, 512^2",
                             **peer_scene}
-    out["gl_peer"] = _gl_peer_section(gl_peer, scene, peer_scene, frames, resolutions)
+    out["gl_peer"] = _gl_peer_section(gl_peer, scene, frames, resolutions, rounds=2 if quick else 3)
     # pixel scaling
     pixels = []
     for mesh, tessellation in (("teapot", 16), ("sphere", 64)):
@@ -253,31 +254,43 @@ def run_bench(*, quick: bool = False, gl_peer: str | Path | None = None, frames:
     return out
 
 
-def _gl_peer_section(gl_peer, scene: Scene, ours: dict, frames: int, resolutions) -> dict:
+def _gl_peer_section(gl_peer, scene: Scene, frames: int, resolutions, rounds: int = 3) -> dict:
+    """The peer against our warm frames on its scene, in ``rounds`` interleaved rounds.
+
+    Each round times the peer (its median over ``frames`` runs) and then each of our methods
+    (median over ``frames`` frames); the ratio uses the best round of each side, which is the
+    most robust figure on a machine shared with other work.
+    """
+    from .render import Renderer
     if gl_peer is None:
         return {"available": False, "error": "gl_peer.py not found (pass --gl-peer PATH)"}
     path = Path(gl_peer)
     if not path.is_file():
         return {"available": False, "error": f"no such file {str(path)!r}"}
+    renderer = Renderer(scene)
+    peer_rounds, ours_rounds = [], {m: [] for m in _METHODS}
     with tempfile.TemporaryDirectory() as folder:
         saved = Path(folder) / "peer.npy"
-        main = _run_gl_peer(path, mesh="teapot", tessellation=16, resolution=512, runs=frames, save=saved)
-        if "error" in main:
-            return {"available": False, "error": main["error"]}
+        for round_ in range(rounds):
+            run = _run_gl_peer(path, mesh="teapot", tessellation=16, resolution=512, runs=frames,
+                               save=saved if round_ == 0 else None)
+            if "error" in run:
+                return {"available": False, "error": run["error"]}
+            peer_rounds.append(run["median_ms"])
+            for method in _METHODS:
+                ours_rounds[method].append(time_frames(renderer, method, frames)["warm_median_ms"])
         image = np.load(saved)
-    section = {"available": True, "renderer": main.get("renderer"), "triangles": main.get("triangles"),
-               "median_ms": main["median_ms"],
-               "ours_warm_median_ms": {m: v["warm_median_ms"] for m, v in ours["methods"].items()},
-               "ratio_ours_to_gl": {m: round(v["warm_median_ms"] / main["median_ms"], 3)
-                                    for m, v in ours["methods"].items()},
+    best_peer = min(peer_rounds)
+    best_ours = {m: min(v) for m, v in ours_rounds.items()}
+    section = {"available": True, "renderer": run.get("renderer"), "triangles": run.get("triangles"),
+               "rounds": rounds, "median_ms_per_round": peer_rounds, "median_ms": best_peer,
+               "ours_warm_median_ms_per_round": ours_rounds, "ours_warm_median_ms": best_ours,
+               "ratio_ours_to_gl": {m: round(v / best_peer, 3) for m, v in best_ours.items()},
                "image_check": _psnr_against_peer(scene, image)}
     scaling = {}
     for resolution in resolutions:
-        if resolution != 512:
-            run = _run_gl_peer(path, mesh="teapot", tessellation=16, resolution=resolution, runs=frames)
-            scaling[str(resolution)] = run.get("median_ms", run.get("error"))
-        else:
-            scaling["512"] = main["median_ms"]
+        run = _run_gl_peer(path, mesh="teapot", tessellation=16, resolution=resolution, runs=frames)
+        scaling[str(resolution)] = run.get("median_ms", run.get("error"))
     section["teapot_median_ms_by_resolution"] = scaling
     return section
 
