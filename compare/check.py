@@ -34,7 +34,7 @@ than the spread actually measured, so the baseline passes at the settings it was
 
 Thresholds file
 ---------------
-TOML, ``schema = 1``: ``[settings]`` (what was measured: resolution, method ``ss``, reference
+TOML, ``schema = 1``: ``[settings]`` (what was measured: width, method ``ss``, reference
 integrator and ``ss``, variant, versions), ``[calibration]`` (how the margins were set, and the
 noise figures), and one ``[[case]]`` per scene x method with a table per metric::
 
