@@ -29,7 +29,10 @@ a case (mean ``m``, sample standard deviation ``s``, largest deviation from the 
     PSNR, SSIM:  warn = m - warn margin,  fail = m - fail margin
     FLIP:        warn = m + warn margin,  fail = m + fail margin
 
-and the levels are rounded outwards (looser) to the precision written. A margin is never smaller
+PSNR samples above ``PSNR_CAP`` = 10 log10(12 * 255^2) = 58.9 dB, the PSNR of 8-bit quantization
+error, count as 58.9 dB: such a method is exact on an 8-bit display, and levels at 87 dB would trip
+on floating-point changes no one can see. The levels are rounded outwards (looser) to the precision
+written. A margin is never smaller
 than the spread actually measured, so the baseline passes at the settings it was measured at.
 
 Thresholds file
@@ -95,7 +98,8 @@ FAIL_SIGMAS = 3.0
 WARN_FLOOR = {"psnr": 0.5, "ssim": 0.005, "flip": 0.005, "relmse": 0.005}   # smallest margins
 FAIL_FLOOR = {"psnr": 1.0, "ssim": 0.01, "flip": 0.01, "relmse": 0.01}
 DECIMALS = {"psnr": 2, "ssim": 4, "flip": 4, "relmse": 4}                  # levels are rounded to these
-PSNR_CAP = 100.0          # dB: an identical pair (inf dB) calibrates as this
+# dB: the PSNR of 8-bit quantization error, 10 log10(12 * 255^2); calibration samples above it count as it
+PSNR_CAP = 10.0 * math.log10(12.0 * 255.0 ** 2)
 
 OK, WARN, FAIL, NOTE = "ok", "warn", "fail", "note"
 BETTER = "better"          # a row's status: passes, and beats the baseline by more than the warn margin (a note)
@@ -153,8 +157,10 @@ class Limit:
         if self.mean is None or not math.isfinite(self.mean) or math.isnan(value):
             return False
         margin = abs(self.mean - self.warn)
+        if _family(self.metric) == "psnr":
+            value = min(value, PSNR_CAP)          # as the calibration counts it
         if self.direction == "min":
-            return value > self.mean + margin and not (_family(self.metric) == "psnr" and self.mean >= PSNR_CAP)
+            return value > self.mean + margin
         return value < self.mean - margin
 
 
@@ -510,7 +516,8 @@ def limit_from_samples(metric: str, samples: Iterable[float], *, warn_sigmas: fl
     metric : str
         A key of :data:`DIRECTIONS`, e.g. ``"psnr_masked"``.
     samples : iterable of float
-        At least one value; PSNR values above ``PSNR_CAP`` (identical images) count as the cap.
+        At least one value; PSNR values above ``PSNR_CAP`` (58.9 dB, the error of 8-bit
+        quantization; identical images give inf) count as the cap.
 
     Returns
     -------

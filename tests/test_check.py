@@ -82,8 +82,12 @@ def test04_bad_samples_raise():
         check.limit_from_samples("psnr_masked", [])
     with pytest.raises(ValueError, match="NaN"):
         check.limit_from_samples("ssim_masked", [0.9, math.nan])
-    # identical images (inf dB) calibrate at the cap, not at inf
-    assert check.limit_from_samples("psnr_masked", [math.inf]).warn == check.PSNR_CAP - 0.5
+    # identical images (inf dB), and anything above 8-bit quantization error, calibrate at the cap
+    assert check.PSNR_CAP == pytest.approx(58.92, abs=0.005)
+    for samples in ([math.inf], [87.0, 90.0, 95.0]):
+        limit = check.limit_from_samples("psnr_masked", samples)
+        assert limit.mean == pytest.approx(check.PSNR_CAP, abs=1e-4) and limit.sigma == 0.0
+        assert limit.warn == pytest.approx(check.PSNR_CAP - 0.5, abs=0.01)
 
 
 # ---------------------------------------------------------------------------- writer and loader
@@ -181,6 +185,8 @@ def test10_limit_status_sides():
     flip = Limit("flip_masked", warn=0.12, fail=0.13, mean=0.1)
     assert [flip.better(v) for v in (0.09, 0.079, 0.2)] == [False, True, False]
     assert not Limit("psnr_masked", warn=30.0, fail=29.0).better(99.0)      # no mean: no note
+    at_cap = check.limit_from_samples("psnr_masked", [70.0, 80.0])
+    assert not at_cap.better(95.0)                                           # capped as calibrated
 
 
 def test11_exit_codes_follow_idiff():
@@ -373,3 +379,17 @@ def test21_a_removed_method_and_a_new_one_are_warnings(tiny, tmp_path):
     assert messages[0].startswith("flat_mirror/box_projected no longer exists")
     assert messages[1].startswith("glass_sphere/box_projected/exact no longer exists")
     assert messages[2].startswith("no threshold for flat_mirror/per_pixel_eye")
+
+
+def test22_update_writes_the_file_and_prints_the_calibration(tmp_path, rng, monkeypatch, capsys):
+    # the CLI's --update path, with the measurement replaced by synthetic thresholds
+    from compare.cli import main
+    monkeypatch.setattr(check, "calibrate", lambda **kwargs: _thresholds(rng))
+    path = tmp_path / "thresholds.toml"
+    path.write_text("the old baseline\n")
+    assert main(["check", "--quick", "--update", "--thresholds", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].split() == ["case", "metric", "mean", "sigma", "warn", "fail"]
+    assert out.splitlines()[-1] == f"wrote {path}"
+    assert check.load_thresholds(path).entry(MIRROR).limits["psnr_masked"].warn == 19.5
+    assert [p.name for p in tmp_path.iterdir()] == ["thresholds.toml"]
