@@ -118,11 +118,12 @@ def plot_summary(stem, scenes: dict[str, tuple[Sequence[dict], Sequence[Rung]]])
     """Write ``stem.png`` and ``stem.svg``: every scene in one figure (colour = scene, marker = method).
 
     ``scenes`` maps a scene name to its (methods, ladder). Each scene's ladder is a curve of its
-    colour; the methods share one marker per label across scenes. No Pareto front (it is per scene).
+    colour; the methods share one marker per ``method`` (else ``label``) across scenes, so a scene with
+    Fresnel variants shows one point per mode with the same marker. No Pareto front (it is per scene).
     """
     figure = Figure(figsize=(11, 4.4), layout="constrained")
     panels = figure.subplots(1, 2)
-    labels = list(dict.fromkeys(m["label"] for methods, _ in scenes.values() for m in methods))
+    labels = list(dict.fromkeys(m.get("method", m["label"]) for methods, _ in scenes.values() for m in methods))
     markers = {label: _MARKERS[k % len(_MARKERS)] for k, label in enumerate(labels)}
     for axes, metric in zip(panels, CHART_METRICS):
         for k, (name, (methods, ladder)) in enumerate(scenes.items()):
@@ -130,7 +131,7 @@ def plot_summary(stem, scenes: dict[str, tuple[Sequence[dict], Sequence[Rung]]])
             _draw_panel(axes, [], ladder, metric, colour=colour, label_points=False, mark_front=False)
             for m in methods:
                 if _finite(m.get(metric)) and _finite(m.get("seconds")) and m["seconds"] > 0:
-                    axes.plot(m["seconds"], m[metric], markers[m["label"]], ms=6, color=colour, mec="black",
+                    axes.plot(m["seconds"], m[metric], markers[m.get("method", m["label"])], ms=6, color=colour, mec="black",
                               mew=0.4, zorder=3)
     # legend: scenes by colour (their ladder curves), methods by marker
     from matplotlib.lines import Line2D
@@ -138,7 +139,8 @@ def plot_summary(stem, scenes: dict[str, tuple[Sequence[dict], Sequence[Rung]]])
                for k, name in enumerate(scenes)]
     handles += [Line2D([], [], color="0.3", marker=markers[label], ls="none", label=label) for label in labels]
     figure.legend(handles=handles, loc="outside right center", fontsize=7.5, frameon=False)
-    figure.suptitle("All scenes: cube-map methods (markers) against path tracing (curves)", fontsize=10)
+    figure.suptitle("All scenes: cube-map methods (markers; one per Fresnel mode for glass) against path "
+                    "tracing (curves)", fontsize=10)
     return _save(figure, stem)
 
 

@@ -64,7 +64,9 @@
     section.addEventListener("mouseenter", function () { self.activate(); });
     this.root.addEventListener("focusin", function () { self.activate(); });
     this.placeholders = this.root.querySelectorAll(".placeholder");
-    this.setZoom(Math.max(1, Math.floor(360 / Math.max(1, this.width))));
+    // the largest integer zoom that fits the panel (pixels stay square)
+    var room = this.frames.length ? this.frames[0].clientWidth - 2 : 360;
+    this.setZoom(Math.max(1, Math.floor((room > 0 ? room : 360) / Math.max(1, this.width))));
     this.show(this.items.length > 1 ? 1 : 0);     // the first method: its error maps show at once
   }
 
