@@ -1,0 +1,268 @@
+"""Sweeps: the sweep file model and its loader, the runner, the failure-curve report and the command."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+from compare.errors import InputError
+from compare.sweep import (Failure, SweepBackend, breaking_point, load_sweep, parse_sweep, run_sweep)
+from compare.sweep_report import breaking_point_rows, write_sweep_report
+
+BASE = """schema = 1
+[camera]
+resolution = [32, 32]
+[environment]
+kind = "box"
+half_size = 4.0
+procedural = "grid"
+face_size = 16
+[[objects]]
+name = "ball"
+shape = "sphere"
+tessellation = 16
+scale = 0.5
+material = { type = "mirror" }
+"""
+
+SWEEP = """schema = 1
+description = "test sweep"
+scene = "base.toml"
+parameter = "objects[0].position[0]"
+values = [0.0, 1.0, 2.0]
+methods = ["per_pixel_eye", "box_projected"]
+[failure]
+metric = "psnr"
+threshold = 30.0
+"""
+
+
+def write_sweep(tmp_path, text=SWEEP, base=BASE, name="s.toml"):
+    (tmp_path / "base.toml").write_text(base)
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def error_of(tmp_path, text, base=BASE) -> str:
+    with pytest.raises(InputError) as info:
+        load_sweep(write_sweep(tmp_path, text, base))
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+# --------------------------------------------------------------------------- the loader
+
+def test01_shipped_sweeps_load_with_their_points(scenes_dir):
+    sweeps = {p.stem: load_sweep(p) for p in sorted((scenes_dir / "sweeps").glob("*.toml"))}
+    assert set(sweeps) == {"offset", "box_size", "tilt", "ior", "face_size", "tessellation"}
+    offset = sweeps["offset"]
+    assert offset.values[0] == 0.0 and offset.values[-1] == 0.9
+    points = offset.points()
+    assert points[-1].scene.objects[0].position[0] == pytest.approx(0.9 * offset.scene.environment.half_size)
+    assert [p.value for p in offset.points(quick=True)] == [0.0, 0.1, 0.9]   # first, middle, last
+    assert all(p.scene.camera.resolution == offset.quick.resolution for p in offset.points(quick=True))
+    box = sweeps["box_size"]
+    assert box.values[0] > box.values[-1] and box.scale == "log"          # shrinking: easy to hard
+    assert sweeps["ior"].lines == (("per_pixel_eye", "exact"), ("per_pixel_eye", "schlick"),
+                                   ("per_pixel_eye", "none"))
+    assert sweeps["face_size"].groundtruth.scene == "base"
+    assert sweeps["tessellation"].groundtruth.geometry == "analytic"
+    assert all(isinstance(v, int) for v in sweeps["face_size"].values + sweeps["tessellation"].values)
+    for sweep in sweeps.values():                                          # swept to the issue's ends
+        assert sweep.description and sweep.failure == Failure("psnr", 30.0, True)
+
+
+def test02_ranges_linear_log_integer_and_relative(tmp_path):
+    text = SWEEP.replace("values = [0.0, 1.0, 2.0]", "values = { start = 0, stop = 0.5, num = 6 }")
+    text = text.replace('parameter = "objects[0].position[0]"',
+                        'parameter = "objects[0].position[0]"\nrelative_to = "environment.half_size"')
+    sweep = load_sweep(write_sweep(tmp_path, text))
+    assert sweep.values == (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)                  # rounded, not 0.30000000000000004
+    assert [p.scene_value for p in sweep.points()] == pytest.approx([0.0, 0.4, 0.8, 1.2, 1.6, 2.0])
+    text = SWEEP.replace('"objects[0].position[0]"', '"environment.face_size"')
+    text = text.replace("values = [0.0, 1.0, 2.0]", 'values = { start = 512, stop = 8, num = 13, scale = "log" }')
+    sweep = load_sweep(write_sweep(tmp_path, text))
+    assert sweep.values[0] == 512 and sweep.values[-1] == 8 and sweep.scale == "log"
+    assert all(isinstance(v, int) for v in sweep.values) and len(set(sweep.values)) == len(sweep.values)
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (("schema = 1", "schema = 2"), "s.toml: schema: unsupported schema 2 (this version reads 1)"),
+    (("methods =", "method ="), "s.toml: method: unknown key (did you mean 'methods'?)"),
+    (('"per_pixel_eye", ', '"per_pixel_ey", '),
+     "s.toml: methods[0]: unknown method 'per_pixel_ey' (did you mean 'per_pixel_eye'?)"),
+    (('scene = "base.toml"', 'scene = "nowhere.toml"'), "s.toml: scene: nowhere.toml: no such file"),
+    (('scene = "base.toml"', 'scene = "."'), "s.toml: scene: '.' is a directory, not a scene file"),
+    (('"objects[0].position[0]"', '"objects[2].position[0]"'),
+     "s.toml: parameter: no such key 'objects[2].position[0]' in the base scene"),
+    (('"objects[0].position[0]"', '"objects[0].name"'), "s.toml: parameter: objects[0].name is not a number"),
+    (('"objects[0].position[0]"', '"camera.fov"'),
+     "s.toml: values[0]: 0.0 gives an invalid scene: base.toml: camera.fov: must be in (0, 180), got 0"),
+    (("[0.0, 1.0, 2.0]", "[0.0, 2.0, 1.0]"), "s.toml: values: must be strictly increasing or strictly decreasing"),
+    (("[0.0, 1.0, 2.0]", "[]"), "s.toml: values: expected at least one value"),
+    (("[0.0, 1.0, 2.0]", "[0.0, nan]"), "s.toml: values[1]: must be finite, got nan"),
+    (("[0.0, 1.0, 2.0]", '{ start = 0, stop = 1, num = 4, scale = "log" }'),
+     "s.toml: values: a log range needs start and stop > 0, got 0 and 1"),
+    (("[0.0, 1.0, 2.0]", "{ start = 0, stop = 1 }"), "s.toml: values: a range needs start, stop and num (missing 'num')"),
+    (('metric = "psnr"', 'metric = "mse"'), "s.toml: failure.metric: expected one of 'psnr', 'ssim', 'flip', 'relmse'"),
+    (('metric = "psnr"', 'metric = "ssim"'), "s.toml: failure.threshold: a ssim threshold must be in [0, 1], got 30"),
+    (("threshold = 30.0", ""), "s.toml: failure: missing key 'threshold'"),
+    (("[failure]", "[failur]"), "s.toml: failur: unknown key (did you mean 'failure'?)"),
+    (('description = "test sweep"', 'description = "test sweep"\nfresnel = ["exact"]'),
+     "s.toml: fresnel: only used with a glass or refracting mix material; base.toml has none"),
+    (("threshold = 30.0", "threshold = 30.0\n[render]\nss = 0"),
+     "s.toml: render.ss: must be in [1, 16], got 0"),
+    (("threshold = 30.0", 'threshold = 30.0\n[groundtruth]\ngeometry = "nurbs"'),
+     "s.toml: groundtruth.geometry: expected one of 'mesh', 'analytic', got 'nurbs'"),
+])
+def test03_invalid_sweeps_are_one_line_errors_naming_file_and_key(tmp_path, edit, expected):
+    assert error_of(tmp_path, SWEEP.replace(*edit)).startswith(expected)
+
+
+def test04_a_broken_base_scene_names_the_sweep_and_the_scene(tmp_path):
+    message = error_of(tmp_path, SWEEP, base=BASE.replace("[camera]", "[camera]\nfvo = 3"))
+    assert message == "s.toml: scene: base.toml: camera.fvo: unknown key (did you mean 'fov'?)"
+
+
+def test05_file_level_errors(tmp_path):
+    with pytest.raises(InputError, match=r"^gone.toml: no such file$"):
+        load_sweep(tmp_path / "gone.toml")
+    (tmp_path / "utf16.toml").write_bytes(SWEEP.encode("utf-16"))
+    with pytest.raises(InputError, match=r"^utf16.toml: cannot read: "):
+        load_sweep(tmp_path / "utf16.toml")
+    with pytest.raises(InputError, match=r"^s.toml: missing key 'schema'"):
+        parse_sweep({}, tmp_path / "s.toml")
+
+
+# --------------------------------------------------------------------------- failure and breaking points
+
+def test06_failure_direction_and_breaking_points():
+    psnr, flip = Failure("psnr", 30.0), Failure("flip", 0.1, masked=False)
+    assert psnr.key == "psnr_masked" and flip.key == "flip"
+    assert psnr.fails(29.9) and not psnr.fails(30.0) and not psnr.fails(math.inf) and psnr.fails(math.nan)
+    assert flip.fails(0.2) and not flip.fails(0.05)
+    assert breaking_point([1, 2, 3, 4], [40, 31, 29, 35], psnr) == 3          # the first, even if it recovers
+    assert breaking_point([9, 8], [40, 31], psnr) is None
+    assert breaking_point([0.0, 0.5], [0.01, 0.3], flip) == 0.5
+
+
+# --------------------------------------------------------------------------- the runner, with stand-in renderers
+
+class _Synthetic:
+    """Renderers whose error grows with the swept offset; one chosen point gets a NaN pixel."""
+
+    def __init__(self, nan_at=None):
+        self.references = 0
+        self.nan_at = nan_at
+
+    def backend(self) -> SweepBackend:
+        def reference(scene, ss, geometry, use_cache):
+            self.references += 1
+            w, h = scene.camera.resolution
+            return np.full((h, w, 3), 0.5, np.float32)
+
+        def render(scene, lines, ss):
+            w, h = scene.camera.resolution
+            x = scene.objects[0].position[0]
+            out = []
+            for method, _ in lines:
+                error = 0.0 if method == "box_projected" else 0.03 * x   # PSNR 34.2, 28.4, 25.0 dB at x = 1, 2, 3
+                image = np.full((h, w, 3), 0.5 + error, np.float32)
+                if self.nan_at == x and method == "box_projected":
+                    image[0, 0, 1] = np.nan
+                mask = np.zeros((h, w), bool)
+                mask[8:24, 8:24] = True
+                out.append((image, mask))
+            return out
+        return SweepBackend(render, reference)
+
+
+def test07_runner_scores_every_line_and_finds_breaking_points(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path, SWEEP.replace("[0.0, 1.0, 2.0]", "[0.0, 1.0, 2.0, 3.0]")))
+    fake = _Synthetic()
+    result = run_sweep(sweep, backend=fake.backend())
+    assert len(result.rows) == 8 and fake.references == 4
+    psnr = dict(zip(*result.curve("per_pixel_eye")))
+    # error 0.03 x in linear 0.5: PSNR falls with x; x = 0 is exact (inf)
+    assert psnr[0.0] == math.inf and psnr[1.0] > 30 > psnr[2.0] > psnr[3.0]
+    assert result.breaking == {"per_pixel_eye": 2.0, "box_projected": None}
+    assert all(r["nonfinite"] == 0 and r["nonfinite_reference"] == 0 for r in result.rows)
+
+
+def test08_a_non_finite_image_is_not_scored_and_counts_as_a_failure(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path))
+    result = run_sweep(sweep, backend=_Synthetic(nan_at=1.0).backend())
+    row = next(r for r in result.rows if r["value"] == 1.0 and r["method"] == "box_projected")
+    assert row["nonfinite"] == 1 and row["failed"] and math.isnan(row["psnr_masked"])
+    assert result.breaking["box_projected"] == 1.0
+
+
+def test09_base_reference_is_rendered_once(tmp_path):
+    text = SWEEP + '[groundtruth]\nscene = "base"\n'
+    fake = _Synthetic()
+    run_sweep(load_sweep(write_sweep(tmp_path, text)), backend=fake.backend())
+    assert fake.references == 1
+
+
+def test10_report_writes_curves_tables_json_and_page(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path))
+    result = run_sweep(sweep, backend=_Synthetic(nan_at=2.0).backend())
+    index = write_sweep_report([result], tmp_path / "out")
+    out = tmp_path / "out"
+    assert index == out / "index.html"
+    for name in ("s.png", "s.svg", "s.csv", "breaking_points.csv", "sweeps.json"):
+        assert (out / name).stat().st_size > 0
+    document = json.loads((out / "sweeps.json").read_text())       # strict JSON: inf and nan are null
+    assert document["sweeps"][0]["breaking_points"] == {"per_pixel_eye": 2.0, "box_projected": 2.0}
+    assert document["sweeps"][0]["rows"][0]["psnr_masked"] is None          # identical: inf -> null
+    rows = list(csv.DictReader(io.StringIO((out / "s.csv").read_text())))
+    assert len(rows) == 6 and rows[0]["psnr_masked"] == "inf"
+    table = list(csv.DictReader(io.StringIO((out / "breaking_points.csv").read_text())))
+    assert [(r["line"], r["breaking_point"]) for r in table] == [("per_pixel_eye", "2"), ("box_projected", "2")]
+    page = index.read_text()
+    assert "Breaking points" in page and 's.png' in page and "NaN/Inf values in the rendered images: 1" in page
+    assert breaking_point_rows([result])[1]["worst"] == pytest.approx(min(
+        r["psnr_masked"] for r in result.rows if r["method"] == "box_projected" and not math.isnan(r["psnr_masked"])))
+
+
+# --------------------------------------------------------------------------- the command, for real
+
+@pytest.mark.slow
+def test11_every_shipped_sweep_runs_quick_from_the_cli_without_nan_or_inf(scenes_dir, tmp_path, monkeypatch, capsys):
+    from compare import cli, sweep as sweep_module
+    monkeypatch.setenv("ENVMAP_CACHE", str(tmp_path / "cache"))
+    results = []
+    real = sweep_module.run_sweep
+
+    def keep(*args, **kwargs):
+        results.append(real(*args, **kwargs))
+        return results[-1]
+    monkeypatch.setattr(sweep_module, "run_sweep", keep)
+    files = sorted(str(p) for p in (scenes_dir / "sweeps").glob("*.toml"))
+    assert cli.main(["sweep", *files, "--quick", "--out", str(tmp_path / "out")]) == 0
+    assert capsys.readouterr().out.strip() == f"sweep: {tmp_path / 'out' / 'index.html'}"
+    assert len(results) == 6
+    for result in results:                                  # every sweep image checked for NaN and Inf
+        assert all(r["nonfinite"] == 0 and r["nonfinite_reference"] == 0 for r in result.rows), result.sweep.name
+        assert (tmp_path / "out" / f"{result.sweep.name}.png").is_file()
+    by_name = {r.sweep.name: r for r in results}
+    # box_projected is exact for a box room: it never breaks in the parallax sweeps
+    for name in ("offset", "box_size", "tilt"):
+        assert by_name[name].breaking["box_projected"] is None, name
+    assert by_name["box_size"].breaking["constant_eye"] == by_name["box_size"].sweep.values[0]
+
+
+def test12_sweep_command_rejects_bad_input_before_writing(tmp_path, capsys):
+    from compare import cli
+    path = write_sweep(tmp_path, SWEEP.replace('"box_projected"', '"box_projected", "box_projected"'))
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    captured = capsys.readouterr()
+    assert captured.err == "envmap-compare: s.toml: methods: names must not repeat\n" and captured.out == ""
+    assert not (tmp_path / "out").exists()
