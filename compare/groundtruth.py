@@ -12,8 +12,11 @@ Two integrators, on the scene that :func:`compare.mitsuba_scene.scene_dict` tran
     1. adds the emission of what the ray hit: an environment wall, a textured or ambient
        object (area emitters), or, for a miss, the ``envmap`` of a distant environment;
     2. on surfaces with a diffuse lobe, adds the light of each ``directional`` emitter
-       (``bsdf.eval`` times irradiance) where a shadow ray towards it is unoccluded: the
-       physical truth, with shadows, which the cube-map renderer does not draw;
+       (``bsdf.eval`` times irradiance) where a shadow ray towards it is unoccluded by an
+       object: the physical truth, with shadows, which the cube-map renderer does not draw.
+       The environment's walls cast no shadow (they enclose everything), and glass blocks
+       the light as in Mitsuba's ``path`` (a delta light through a delta interface is a
+       caustic neither integrator follows);
     3. calls ``bsdf.sample`` once per component ``c`` (``BSDFContext.component = c``, delta
        lobes only): a mirror gives one branch, a dielectric two (reflection with weight R,
        transmission with weight (1 - R) eta^2, both exact, pdf 1), and keeps every branch
@@ -60,7 +63,7 @@ __all__ = ["render", "trace_rays", "default_max_depth", "resolve_settings", "INT
            "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
-DEFAULT_SS = 4            # sub-pixel grid of the deterministic integrator (measured, see the report)
+DEFAULT_SS = 6            # sub-pixel grid of the deterministic integrator: >= 49.9 dB against path at 4096 spp
 DEFAULT_SPP = 1024        # samples per pixel of the path integrator
 DEFAULT_EPS = 1e-5        # branches of smaller throughput are dropped
 MIRROR_BOUNCES = 5        # specular bounces followed in scenes with mirrors only
