@@ -62,7 +62,10 @@ class _Invalid(Exception):
 def _number(value, where):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _Invalid(f"expected a number, got {_show(value)}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:          # an integer literal beyond float range
+        raise _Invalid("must be finite, got a number beyond float range") from None
     if not math.isfinite(value):
         raise _Invalid(f"must be finite, got {value}")
     return value
@@ -83,7 +86,7 @@ def _integer(lo=-math.inf, hi=math.inf):
         if isinstance(value, bool) or not isinstance(value, int):
             raise _Invalid(f"expected an integer, got {_show(value)}")
         if value < lo or value > hi:
-            raise _Invalid(f"must be in [{lo:g}, {hi:g}], got {value}")
+            raise _Invalid(f"must be in [{lo:g}, {hi:g}], got {_show(value)}")
         return value
     return parse
 
@@ -130,6 +133,8 @@ def _choice(*options):
 def _string(value, where):
     if not isinstance(value, str) or not value:
         raise _Invalid(f"expected a non-empty string, got {_show(value)}")
+    if "\x00" in value:
+        raise _Invalid(f"a NUL character is not allowed, got {_show(value)}")
     return value
 
 
