@@ -107,7 +107,9 @@ def fresnel_exact(cos_theta_i, eta):
     a_p = dr.fma(-eta_it, cos_i, cos_t) / dr.fma(eta_it, cos_i, cos_t)
     r = 0.5 * (a_s * a_s + a_p * a_p)
     matched = eta == 1
-    r = dr.select(matched | (cos_i == 0), dr.select(matched, 0.0, 1.0), r)
+    # grazing: R -> 1; below 1e-30 the products above underflow to (flushed) subnormals and give 0/0
+    grazing = cos_i < 1e-30
+    r = dr.select(matched | grazing, dr.select(matched, 0.0, 1.0), r)
     return r
 
 
