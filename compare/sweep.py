@@ -10,6 +10,7 @@ A sweep file is TOML (``schema = 1``) in ``scenes/sweeps/``::
     parameter = "objects[0].position[0]"    # one key path into the scene (scene.with_overrides)
     relative_to = "environment.half_size"   # optional: values are multiples of this base-scene value
     label = "offset / half_size"            # optional: the curve's x-axis label
+    axis = "linear"                         # optional: "linear", "log" or "points" (evenly spaced, labelled)
     values = { start = 0.0, stop = 0.9, num = 10, scale = "linear" }   # or a list [0.0, 0.1, ...]
     methods = ["constant_eye", "per_pixel_eye", "box_projected"]
     fresnel = ["exact"]                     # optional, only for scenes with refraction
@@ -69,10 +70,11 @@ SCHEMA = 1
 METRICS = ("psnr", "ssim", "flip", "relmse")
 HIGHER_IS_BETTER = {"psnr": True, "ssim": True, "flip": False, "relmse": False}
 SCALES = ("linear", "log")
+AXES = ("linear", "log", "points")
 MAX_POINTS = 1000
 _LARGEST_INT = 2 ** 53          # integers beyond this are not numbers a scene can use
 _ROOT_KEYS = ("schema", "description", "scene", "parameter", "relative_to", "label", "values", "methods",
-              "fresnel", "failure", "groundtruth", "render", "quick")
+              "fresnel", "failure", "groundtruth", "render", "quick", "axis")
 _RANGE_KEYS = ("start", "stop", "num", "scale")
 
 
@@ -170,7 +172,7 @@ class Sweep:
     relative_to: str | None = None
     label: str = ""
     description: str = ""
-    scale: str = "linear"               # x axis of the curve: "log" for a log range
+    scale: str = "linear"               # x axis of the curve: one of AXES
 
     @property
     def name(self) -> str:
@@ -297,6 +299,12 @@ def parse_sweep(data: dict[str, Any], path: str | Path = "sweep.toml") -> Sweep:
                                 f"got {_show(reference)}")
 
     values, scale = _values(data["values"], isinstance(current, int), fail)
+    if "axis" in data:
+        if data["axis"] not in AXES:
+            fail("axis", f"expected one of {', '.join(map(repr, AXES))}, got {_show(data['axis'])}")
+        if data["axis"] == "log" and min(values) <= 0:
+            fail("axis", "a log axis needs values > 0")
+        scale = data["axis"]
     methods = _names(data, "methods", known_methods(), fail)
     fresnel = ()
     if "fresnel" in data:

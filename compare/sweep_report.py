@@ -12,8 +12,10 @@ breaking point ringed and labelled), then one page listing every sweep. Layout o
 
 A sweep whose values decrease (a room shrinking) is drawn with its x axis reversed, so that every
 curve reads from easy (left) to hard (right). Scores that are +-Inf (identical images: PSNR Inf)
-are drawn at the top of the axis and written as null in JSON, ``inf`` in CSV; NaN (nothing to
-score, or a non-finite image) is a gap in the curve, null / ``nan``. The page uses the accuracy
+are drawn at the top of the axis and written as null in JSON, ``inf`` in CSV; so are PSNRs more
+than 50 dB above the threshold (the axis stops there, so that the threshold region stays legible).
+NaN (nothing to score, or a non-finite image) is a gap in the curve, null / ``nan``. A sweep with
+``axis = "points"`` places its values evenly, labelled with the values. The page uses the accuracy
 report's stylesheet and links back to it (``../latest/index.html``). Figures use matplotlib's
 object API (no pyplot state); every file is written atomically.
 """
@@ -45,6 +47,7 @@ ROW_FIELDS = ("index", "value", "scene_value", "method", "fresnel", "label", "ps
               "nonfinite_reference", "mask_pixels", "seconds")
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 _MARKERS = ("o", "s", "D", "^", "v", "P", "X", "*")
+_PSNR_SPAN = 50.0    # dB above the threshold where the PSNR axis stops
 _AXIS_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "flip": "FLIP", "relmse": "relMSE"}
 
 
@@ -56,29 +59,36 @@ def plot_failure_curve(result: SweepResult, path_stem: str | Path) -> None:
     figure = Figure(figsize=(7.2, 4.2), dpi=110, layout="constrained")
     ax = figure.add_subplot()
     finite = [s for label in result.labels for s in result.curve(label)[1] if math.isfinite(s)]
+    if failure.metric == "psnr":
+        finite = [min(s, failure.threshold + _PSNR_SPAN) for s in finite]
     low = min(finite + [failure.threshold])
     high = max(finite + [failure.threshold])
     pad = 0.08 * (high - low or 1.0)
     top, bottom = high + pad, low - pad
     for k, label in enumerate(result.labels):
         values, scores = result.curve(label)
-        shown = [top if s == math.inf else bottom if s == -math.inf else s for s in scores]
+        shown = [top if s >= top - pad else bottom if s == -math.inf else s for s in scores]
+        if sweep.scale == "points":
+            values = list(range(len(values)))
         colour, marker = _COLOURS[k % len(_COLOURS)], _MARKERS[k % len(_MARKERS)]
         ax.plot(values, shown, color=colour, marker=marker, markersize=4.5, linewidth=1.6, label=label)
         broken = result.breaking.get(label)
         if broken is not None:
-            at = values.index(broken)
+            at = result.curve(label)[0].index(broken)
             score = shown[at] if math.isfinite(shown[at]) else bottom
-            ax.plot([broken], [score], linestyle="none", marker="o", markersize=11, markerfacecolor="none",
+            ax.plot([values[at]], [score], linestyle="none", marker="o", markersize=11, markerfacecolor="none",
                     markeredgecolor=colour, markeredgewidth=1.8)
-            ax.annotate(f"{broken:g}", (broken, score), textcoords="offset points", xytext=(6, -13 - 11 * k),
+            ax.annotate(f"{broken:g}", (values[at], score), textcoords="offset points", xytext=(6, -13 - 11 * k),
                         color=colour, fontsize=8)
     ax.axhline(failure.threshold, color="tab:red", linestyle="--", linewidth=1.2,
                label=f"failure: {failure.describe()}")
     ax.set_ylim(bottom, top)
     if sweep.scale == "log":
         ax.set_xscale("log")
-    if len(sweep.values) > 1 and sweep.values[-1] < sweep.values[0]:
+    if sweep.scale == "points":
+        shown_values = result.curve(result.labels[0])[0]
+        ax.set_xticks(range(len(shown_values)), [f"{v:g}" for v in shown_values], fontsize=8)
+    elif len(sweep.values) > 1 and sweep.values[-1] < sweep.values[0]:
         ax.invert_xaxis()
     ax.set_xlabel(sweep.axis_label)
     ax.set_ylabel(("masked " if failure.masked else "") + _AXIS_LABELS[failure.metric])

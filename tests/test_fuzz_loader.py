@@ -46,7 +46,7 @@ KNOWN_KEYS = {
     "shininess", "reflection", "refraction", "texture", "diffuse", "name", "shape", "material",
     "tessellation", "path", "position", "rotation", "scale", "direction", "irradiance", "scene", "parameter",
     "relative_to", "label", "values", "methods", "fresnel", "failure", "groundtruth", "render", "quick",
-    "start", "stop", "num", "metric", "masked", "threshold", "ss", "points", "geometry",
+    "start", "stop", "num", "metric", "masked", "threshold", "ss", "points", "geometry", "axis",
 }
 INTEGER_KEYS = {"resolution", "face_size", "tessellation", "num", "points", "ss", "schema"}
 SCENE_REQUIRED = ("schema", "camera", "environment", "objects", "objects[0].name", "objects[0].shape",
@@ -64,7 +64,8 @@ class Mutant:
     data: bytes
     key: str | None    # what the error line must name after the file (None: file-level damage)
     damage: str        # what was done, for failure messages
-    bug: str | None = None   # the KNOWN_BUGS entry it triggers, if any
+    bug: str | None = None   # the loader bug it once triggered, if any
+    folder: str = ""         # where it is written, relative to the workspace (as its source lies under scenes/)
 
 
 # --------------------------------------------------------------------------- TOML text
@@ -321,7 +322,7 @@ def _textual(text: str, rng: random.Random) -> list[tuple[bytes, str]]:
 # --------------------------------------------------------------------------- the corpus
 
 def _bug_triggers(data: dict) -> list[tuple[dict, str, str, str]]:
-    """(damaged data, expected key, what, KNOWN_BUGS entry): inputs that crash a loader today."""
+    """(damaged data, expected key, what, bug): inputs that crashed the scene loader once (now fixed)."""
     out = []
     damaged = copy.deepcopy(data)
     for key in ENV_SOURCES + ("sky",):
@@ -349,43 +350,38 @@ def mutants() -> list[Mutant]:
             text = source.read_text(encoding="utf-8")
             data = tomllib.loads(text)
             stem = f"{'base_' if source.parent.name == 'base' else ''}{source.stem}"
+            folder = source.parent.relative_to(SCENES).as_posix().replace(".", "")
             rng = random.Random(f"fuzz/{kind}/{stem}")
             for i, (damaged, key, what) in enumerate(_structural(kind, data, rng, f"{stem}_{kind}.toml")):
-                out.append(Mutant(kind, f"{stem}-s{i:02d}.toml", to_toml(damaged).encode("utf-8"), key, what))
+                out.append(Mutant(kind, f"{stem}-s{i:02d}.toml", to_toml(damaged).encode("utf-8"), key, what,
+                                  folder=folder))
             for i, (raw, what) in enumerate(_textual(text, rng)):
-                out.append(Mutant(kind, f"{stem}-t{i:02d}.toml", raw, None, what))
+                out.append(Mutant(kind, f"{stem}-t{i:02d}.toml", raw, None, what, folder=folder))
             if kind == "scene":
                 for i, (damaged, key, what, bug) in enumerate(_bug_triggers(data)):
-                    out.append(Mutant(kind, f"{stem}-b{i:02d}.toml", to_toml(damaged).encode("utf-8"), key, what, bug))
+                    out.append(Mutant(kind, f"{stem}-b{i:02d}.toml", to_toml(damaged).encode("utf-8"), key, what, bug,
+                                      folder))
     return out
 
 
 MUTANTS = mutants()
-# Inputs that crash another module's loader today (see each reason); kept out of the bulk test.
-KNOWN_BUGS = {
-    "nul_in_path": "scene.py: a NUL byte in an image or mesh path raises ValueError from Path.resolve()",
-    "huge_int": "scene.py: an integer literal beyond float range in a float field raises OverflowError",
-}
-
-
-def known_bug(mutant: Mutant) -> str | None:
-    return mutant.bug
-
-
 def make_workspace(folder: Path) -> Path:
-    """A folder laid out like ``scenes/``: ``assets`` linked, sweep base scenes copied, junk files."""
+    """A folder laid out like ``scenes/`` (assets linked, scene and sweep files copied), plus junk files."""
     folder.mkdir(parents=True, exist_ok=True)
     if (SCENES / "assets").is_dir():
         os.symlink(SCENES / "assets", folder / "assets")
-    shutil.copytree(SCENES / "sweeps" / "base", folder / "base")
+    (folder / "sweeps" / "base").mkdir(parents=True)
+    for source in SCENE_SOURCES + SWEEP_SOURCES:
+        shutil.copy(source, folder / source.relative_to(SCENES))
     junk = random.Random("fuzz/junk")
-    for name in ("garbage.png", "garbage.exr", "garbage.toml"):
-        (folder / name).write_bytes(bytes(junk.randrange(256) for _ in range(300)))
-    (folder / "notes.txt").write_text("not an image\n")
+    for sub in (folder, folder / "sweeps", folder / "sweeps" / "base"):
+        for name in ("garbage.png", "garbage.exr", "garbage.toml"):
+            (sub / name).write_bytes(bytes(junk.randrange(256) for _ in range(300)))
+        (sub / "notes.txt").write_text("not an image\n")
     for kind, sources in (("scene", SCENE_SOURCES), ("sweep", SWEEP_SOURCES)):   # a file's own name
         for source in sources:
             stem = f"{'base_' if source.parent.name == 'base' else ''}{source.stem}"
-            shutil.copy(source, folder / f"{stem}_{kind}.toml")
+            shutil.copy(source, folder / source.parent.relative_to(SCENES) / f"{stem}_{kind}.toml")
     return folder
 
 
@@ -438,7 +434,7 @@ def run_in_process(mutants_, folder: Path, capsys, monkeypatch) -> tuple[Tally, 
     tally, problems = Tally(), []
     before = _snapshot(folder)
     for mutant in mutants_:
-        path, out = folder / mutant.name, folder / f"out-{mutant.name}"
+        path, out = folder / mutant.folder / mutant.name, folder / f"out-{mutant.name}"
         path.write_bytes(mutant.data)
         capsys.readouterr()
         tally.tried += 1
@@ -474,36 +470,27 @@ def test01_corpus_is_large_deterministic_and_its_sources_load(tmp_path):
     assert len({m.name for m in MUTANTS}) == len(MUTANTS)
     folder = make_workspace(tmp_path / "fuzz")
     for source in SCENE_SOURCES:   # the undamaged sources are valid where the mutants are written
-        load_scene(shutil.copy(source, folder / f"control-{source.name}"))
+        load_scene(folder / source.relative_to(SCENES))
     for source in SWEEP_SOURCES:
-        load_sweep(shutil.copy(source, folder / f"control-{source.name}"))
+        load_sweep(folder / source.relative_to(SCENES))
 
 
 def test02_every_mutant_is_one_clear_line_with_exit_code_2(tmp_path, capsys, monkeypatch):
     folder = make_workspace(tmp_path / "fuzz")
-    tally, problems = run_in_process([m for m in MUTANTS if known_bug(m) is None], folder, capsys, monkeypatch)
+    tally, problems = run_in_process(MUTANTS, folder, capsys, monkeypatch)
     with capsys.disabled():
-        print(f"\n{tally.line()} (+ {sum(known_bug(m) is not None for m in MUTANTS)} known-bug inputs apart)")
+        print(f"\n{tally.line()} ({sum(m.bug is not None for m in MUTANTS)} of them once crashed the scene loader)")
     assert problems == [], "\n".join(problems[:20])
     assert tally.crashes == 0 and tally.unclear == 0 and tally.clear == tally.tried
 
 
-@pytest.mark.parametrize("bug", sorted(KNOWN_BUGS))
-@pytest.mark.xfail(strict=True, reason="a bug in envmap_core/scene.py, reported to its owner")
-def test03_known_loader_bugs(bug, tmp_path, capsys, monkeypatch):
+def test03_a_handful_through_a_real_subprocess(tmp_path):
     folder = make_workspace(tmp_path / "fuzz")
-    tally, problems = run_in_process([m for m in MUTANTS if known_bug(m) == bug], folder, capsys, monkeypatch)
-    assert tally.tried > 0
-    assert problems == [], "\n".join(problems[:5])
-
-
-def test04_a_handful_through_a_real_subprocess(tmp_path):
-    folder = make_workspace(tmp_path / "fuzz")
-    picks = random.Random("fuzz/subprocess").sample([m for m in MUTANTS if known_bug(m) is None], 6)
+    picks = random.Random("fuzz/subprocess").sample(MUTANTS, 6)
     picks = sorted(picks, key=lambda m: m.kind)
     before = _snapshot(folder)
     for mutant in picks:
-        path, out = folder / mutant.name, folder / f"out-{mutant.name}"
+        path, out = folder / mutant.folder / mutant.name, folder / f"out-{mutant.name}"
         path.write_bytes(mutant.data)
         result = subprocess.run([sys.executable, "-m", "compare.cli", *argv(mutant, path, out)], cwd=REPO,
                                 capture_output=True, text=True, timeout=120)
@@ -536,11 +523,7 @@ if __name__ == "__main__":
     capture = _Capture()
     with tempfile.TemporaryDirectory() as scratch, contextlib.redirect_stdout(capture.out), \
             contextlib.redirect_stderr(capture.err):
-        tally, problems = run_in_process([m for m in MUTANTS if known_bug(m) is None],
-                                         make_workspace(Path(scratch) / "fuzz"), capture, _Patch())
-        bugs, bug_problems = run_in_process([m for m in MUTANTS if known_bug(m) is not None],
-                                            make_workspace(Path(scratch) / "bugs"), capture, _Patch())
+        tally, problems = run_in_process(MUTANTS, make_workspace(Path(scratch) / "fuzz"), capture, _Patch())
     print(tally.line())
-    print(f"known-bug inputs apart: {bugs.line()}")
-    for problem in problems + bug_problems:
+    for problem in problems:
         print("  " + problem)

@@ -263,9 +263,7 @@ def test10_refraction_with_the_normal_facing_away_stays_finite(cases):
 @EXAMPLES
 @given(st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=32), st.floats(0.1, 10.0))
 def test11_fresnel_is_a_reflectance_and_obeys_stokes(cosines, eta):
-    cos = np.array(cosines + [0.0, -0.0, 1.0, -1.0, 1e-30, -1e-30], np.float32)
-    # cosines within a factor eta of float32's subnormals are a known bug of fresnel_exact (test13)
-    cos = cos[(cos == 0) | (np.abs(cos) >= 1e-30)]
+    cos = np.array(cosines + [0.0, -0.0, 1.0, -1.0, 1e-30, -1e-30, 1e-45, -1e-45, -1.1754944e-38], np.float32)
     etas = np.full_like(cos, eta)
     for fresnel in (_exact, _schlick):
         r = fresnel(cos, etas)
@@ -275,7 +273,7 @@ def test11_fresnel_is_a_reflectance_and_obeys_stokes(cosines, eta):
     np.testing.assert_allclose(_exact(np.array([1.0, -1.0], np.float32), np.full(2, eta, np.float32)),
                                ((eta - 1) / (eta + 1)) ** 2, rtol=1e-4, atol=1e-7)
     # Stokes: R seen from outside at theta_i equals R from inside at the refracted theta_t
-    outside = (cos > 1e-3) & ((1 - cos.astype(np.float64) ** 2) / eta ** 2 < 1 - 1e-4)   # a refracted ray exists
+    outside = (cos > 0.05) & ((1 - cos.astype(np.float64) ** 2) / eta ** 2 < 1 - 1e-3)   # away from grazing, float32
     if outside.any():
         cos_t = np.sqrt(1 - (1 - cos[outside].astype(np.float64) ** 2) / eta ** 2).astype(np.float32)
         np.testing.assert_allclose(_exact(-cos_t, etas[outside]), r[outside], atol=2e-4)
@@ -293,9 +291,8 @@ def test12_fresnel_at_matched_index_and_grazing():
     np.testing.assert_array_equal(_schlick(cos, np.ones_like(cos)), 0.0)    # as documented, unlike (1 - cos)^5
 
 
-@pytest.mark.xfail(strict=True, reason="shading.py: fresnel_exact is NaN inside glass for |cos| below ~eta * 1.2e-38: "
-                                       "eta_it * cos_i underflows to a subnormal, flushed to 0, and a_p = 0 / 0")
 def test13_fresnel_of_a_tiny_cosine_inside_glass():
+    # once NaN: eta_it * cos_i underflowed to a subnormal, flushed to 0, and a_p was 0 / 0
     cos = np.array([-1e-45, -1e-40, -1.1754944e-38, 1e-45], np.float32)
     for eta in (1.5, 2.0, 10.0):
         r = _exact(cos, np.full_like(cos, eta))
