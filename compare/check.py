@@ -76,6 +76,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from envmap_core.scene import read_toml
+
 from .errors import InputError
 
 __all__ = [
@@ -316,18 +318,8 @@ def parse_thresholds(data: dict, path: str | Path = "thresholds.toml") -> Thresh
 def load_thresholds(path: str | Path) -> Thresholds:
     """Read and validate a thresholds file (see the module docstring); InputError on any problem."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such thresholds file (write one with `envmap-compare check --update`)") \
-            from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise InputError(f"{path}: cannot read: {error}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(f"{path.name}: not valid TOML: {str(error).splitlines()[0]}") from None
-    return parse_thresholds(data, path)
+    kind = "thresholds file (write one with `envmap-compare check --update`)"
+    return parse_thresholds(read_toml(path, error=InputError, kind=kind), path)
 
 
 def _parse_root(data: dict, where: _Where, path: Path) -> Thresholds:

@@ -51,14 +51,14 @@ import dataclasses
 import difflib
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from envmap_core.scene import Glass, Mix, Scene, SceneError, load_scene, scene_to_dict, with_overrides
+from envmap_core.scene import (Glass, Mix, Scene, SceneError, load_scene, read_toml, scene_to_dict,
+                               with_overrides)
 
 from .errors import InputError
 
@@ -240,17 +240,7 @@ def load_sweep(path: str | Path) -> Sweep:
         One line ``file: key: what`` for any problem with the sweep file or its base scene.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path.name}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path.name}: is a directory, not a sweep file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise InputError(f"{path.name}: cannot read: {_first_line(error)}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(f"{path.name}: not valid TOML: {_first_line(error)}") from None
-    return parse_sweep(data, path)
+    return parse_sweep(read_toml(path, error=InputError, kind="sweep file"), path)
 
 
 def parse_sweep(data: dict[str, Any], path: str | Path = "sweep.toml") -> Sweep:
@@ -649,7 +639,3 @@ def _refracts(scene: Scene) -> bool:
 def _show(value) -> str:
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _first_line(error) -> str:
-    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__

@@ -35,7 +35,7 @@ import numpy as np
 __all__ = [
     "SCHEMA", "SceneError", "Camera", "Sky", "Environment", "Mirror", "Glass", "Texture", "Diffuse",
     "Mix", "Material", "Object", "DirectionalLight", "Scene", "load_scene", "parse_scene",
-    "scene_to_dict", "dump_scene", "with_overrides", "scene_digest", "resolve_path",
+    "scene_to_dict", "dump_scene", "read_toml", "with_overrides", "scene_digest", "resolve_path",
     "ENVIRONMENT_KINDS", "SHAPES", "DEFAULT_TESSELLATION", "PROCEDURAL_SOURCES", "MIX_SOURCES",
 ]
 
@@ -300,16 +300,25 @@ def load_scene(path: str | Path) -> Scene:
     SceneError
         One line naming the file and the key path, for any problem with the file.
     """
+    return parse_scene(read_toml(path), path)
+
+
+def read_toml(path: str | Path, *, error: type[Exception] = SceneError, kind: str = "file") -> dict[str, Any]:
+    """The tables of a UTF-8 TOML file; a problem reading it raises ``error`` with one line naming the file.
+
+    ``kind`` names what the file should be in the messages ("sweep file", "thresholds file").
+    """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
-        raise SceneError(f"{path.name}: no such file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise SceneError(f"{path.name}: cannot read: {_first_line(error)}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise SceneError(f"{path.name}: not valid TOML: {_first_line(error)}") from None
-    return parse_scene(data, path)
+        raise error(f"{path.name}: no such {kind}") from None
+    except IsADirectoryError:
+        raise error(f"{path.name}: is a directory, not a {kind}") from None
+    except (OSError, UnicodeDecodeError) as problem:
+        raise error(f"{path.name}: cannot read: {_first_line(problem)}") from None
+    except tomllib.TOMLDecodeError as problem:
+        raise error(f"{path.name}: not valid TOML: {_first_line(problem)}") from None
 
 
 def parse_scene(data: dict[str, Any], path: str | Path = "scene.toml") -> Scene:

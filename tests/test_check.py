@@ -7,7 +7,6 @@ resolution, degraded on purpose.
 import dataclasses
 import json
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np

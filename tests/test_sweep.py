@@ -132,7 +132,7 @@ def test04_a_broken_base_scene_names_the_sweep_and_the_scene(tmp_path):
 
 
 def test05_file_level_errors(tmp_path):
-    with pytest.raises(InputError, match=r"^gone.toml: no such file$"):
+    with pytest.raises(InputError, match=r"^gone.toml: no such sweep file$"):
         load_sweep(tmp_path / "gone.toml")
     (tmp_path / "utf16.toml").write_bytes(SWEEP.encode("utf-16"))
     with pytest.raises(InputError, match=r"^utf16.toml: cannot read: "):
