@@ -67,11 +67,17 @@ def build_parser() -> argparse.ArgumentParser:
     groundtruth.add_argument("--no-cache", action="store_true")
     groundtruth.add_argument("-o", "--output", type=Path, required=True)
 
-    report = commands.add_parser("report", help="accuracy report of every method against ray tracing")
+    report = commands.add_parser("report", help="accuracy report of every method against ray tracing, with the "
+                                                  "stability sweeps")
     report.add_argument("scenes", nargs="*", type=Path, metavar="SCENE")
     report.add_argument("--out", type=Path, default=Path("reports/latest"))
     report.add_argument("--quick", action="store_true", help="small resolution, for CI")
     report.add_argument("--no-cache", action="store_true")
+    report_sweeps = report.add_mutually_exclusive_group()
+    report_sweeps.add_argument("--sweeps", nargs="+", type=Path, metavar="FILE", default=None,
+                               help="sweep files to run into the report (default: every scenes/sweeps/*.toml "
+                                    "when no SCENE is given, none otherwise); after the scenes")
+    report_sweeps.add_argument("--no-sweeps", action="store_true", help="leave the stability sweeps out")
 
     sweep = commands.add_parser("sweep", help="parameter sweeps with failure curves")
     sweep.add_argument("files", nargs="+", type=Path, metavar="FILE")
@@ -188,8 +194,13 @@ def _cmd_groundtruth(args) -> int:
 def _cmd_report(args) -> int:
     from . import report
     settings = report.QUICK if args.quick else report.FULL
-    index = report.write_report(report.scene_files(args.scenes, scenes_dir=REPO_SCENES), args.out,
-                                settings=settings, use_cache=not args.no_cache)
+    scenes = report.scene_files(args.scenes, scenes_dir=REPO_SCENES)
+    if args.no_sweeps or (args.scenes and not args.sweeps):
+        sweeps = []
+    else:
+        sweeps = report.sweep_files(args.sweeps or (), sweeps_dir=REPO_SCENES / "sweeps")
+    index = report.write_report(scenes, args.out, settings=settings, use_cache=not args.no_cache,
+                                sweep_paths=sweeps)       # every scene and sweep validated before rendering
     print(f"report: {index}")
     return 0
 

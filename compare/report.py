@@ -5,7 +5,10 @@ cache when it is there) -> every cube-map method (and, for scenes with glass, ev
 each timed (cold first frame, warm median of >= 5) and scored -> the path-tracing ladder, each rung
 timed and scored -> PNG images, error maps and charts. Then, once: the summary chart and
 ``index.html``, ``metrics.json``, ``metrics.csv`` (one row per scene x method x Fresnel mode) and
-``summary.md``.
+``summary.md``. With sweep files (:mod:`compare.sweep`), every sweep is run too (``--quick`` settings
+when the report's are quick), its page and files written into ``sweeps/`` by
+:func:`compare.sweep_report.write_sweep_report`, and the breaking points and failure curves shown in
+the page's own "Stability sweeps" section, in ``metrics.json`` (key ``sweeps``) and in ``summary.md``.
 
 Layout of ``out_dir``::
 
@@ -13,6 +16,7 @@ Layout of ``out_dir``::
     charts/summary.{png,svg}  charts/<scene>.{png,svg}
     <scene>/reference.png  <scene>/<variant>.png  <scene>/<variant>.flip.png  <scene>/<variant>.absdiff.png
     <scene>/<variant>.flip.figure.png (map beside its colour bar)  <scene>/{flip,absdiff}.colorbar.png
+    sweeps/index.html  sweeps/breaking_points.csv  sweeps/sweeps.json  sweeps/<sweep>.{png,svg,csv}
 
 Scored images follow :data:`compare.metrics.SCORED_IMAGES`. The cube-map methods render on the
 same ``ss x ss`` sub-pixel grid as the reference, so that silhouettes are antialiased alike and the
@@ -44,9 +48,10 @@ from envmap_core.scene import Glass, Mix, Scene, dump_scene, load_scene, scene_d
 
 from . import charts, errormaps, metrics, timing
 from .errors import InputError
+from .sweep import Sweep, SweepBackend, SweepResult, load_sweep, run_sweep
 
 __all__ = ["ReportSettings", "FULL", "QUICK", "Backend", "default_backend", "scene_has_glass",
-           "scene_files", "write_report", "REPORT_SCHEMA"]
+           "scene_files", "sweep_files", "write_report", "REPORT_SCHEMA"]
 
 REPORT_SCHEMA = 1
 
@@ -141,6 +146,37 @@ def scene_files(paths: Sequence[str | os.PathLike] = (), *, scenes_dir: str | os
     if not files:
         raise InputError(f"{scenes_dir}: no scene files (*.toml) found")
     return files
+
+
+def sweep_files(paths: Sequence[str | os.PathLike] = (), *,
+                sweeps_dir: str | os.PathLike = "scenes/sweeps") -> list[Path]:
+    """The sweep files to run: ``paths``, or every ``*.toml`` directly in ``sweeps_dir`` (not in its
+    subfolders, which hold the sweeps' base scenes), sorted; none when the folder does not exist.
+
+    Raises
+    ------
+    InputError
+        When a path is not a file.
+    """
+    if paths:
+        files = [Path(p) for p in paths]
+        for path in files:
+            if not path.is_file():
+                raise InputError(f"{path}: no such sweep file")
+        return files
+    return sorted(p for p in Path(sweeps_dir).glob("*.toml") if p.is_file())
+
+
+def _load_sweeps(paths: Sequence[str | os.PathLike | Sweep]) -> list[Sweep]:
+    """Load and validate every sweep (every point's scene included); names must differ (they name the files)."""
+    sweeps = [p if isinstance(p, Sweep) else load_sweep(p) for p in paths]
+    seen: dict[str, Path] = {}
+    for sweep in sweeps:
+        if sweep.name in seen:
+            raise InputError(f"{sweep.path}: a sweep named {sweep.name!r} is already given ({seen[sweep.name]}); "
+                             f"sweep names must differ")
+        seen[sweep.name] = sweep.path
+    return sweeps
 
 
 def scene_has_glass(scene: Scene) -> bool:
@@ -255,7 +291,8 @@ def _write_png(path: Path, image_linear: np.ndarray) -> None:
 
 def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
                  settings: ReportSettings = FULL, use_cache: bool = True, backend: Backend | None = None,
-                 progress: bool | None = None) -> Path:
+                 progress: bool | None = None, sweep_paths: Sequence[str | os.PathLike | Sweep] = (),
+                 sweep_backend: SweepBackend | None = None) -> Path:
     """Write the report of ``scene_paths`` into ``out_dir``; return the path of its ``index.html``.
 
     Parameters
@@ -272,20 +309,28 @@ def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.Pat
     backend : Backend, optional
         The renderers (default :func:`default_backend`).
     progress : bool, optional
-        Show a tqdm bar on stderr; default: when stderr is a terminal.
+        Show a tqdm bar on stderr (scenes and sweeps); default: when stderr is a terminal.
+    sweep_paths : sequence of path or Sweep
+        Sweep files (see :func:`sweep_files`) to run after the scenes, with their ``[quick]``
+        settings when ``settings.quick``; written into ``out_dir / "sweeps"``.
+    sweep_backend : SweepBackend, optional
+        The sweeps' renderers (default :func:`compare.sweep.default_backend`, also when ``backend``
+        is given).
 
     Raises
     ------
     SceneError
         For an invalid scene file (all are loaded before anything is rendered).
     InputError
-        When ``out_dir`` cannot be created.
+        For an invalid sweep file (all are loaded, every point validated, before anything is
+        rendered or written), or when ``out_dir`` cannot be created.
     """
     from tqdm import tqdm
 
     if settings.frames < timing.MIN_FRAMES:
         raise InputError(f"frames must be >= {timing.MIN_FRAMES}, got {settings.frames}")
     scenes = [_resized(load_scene(path), settings.width) for path in scene_paths]
+    sweeps = _load_sweeps(sweep_paths)
     out_dir = Path(out_dir)
     try:
         (out_dir / "charts").mkdir(parents=True, exist_ok=True)
@@ -293,6 +338,7 @@ def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.Pat
         raise InputError(f"{out_dir}: cannot create the report folder ({error.strerror})") from None
     backend = backend or default_backend()
     steps = sum(2 + len(_variants(s, backend)) + len(settings.ladder_spp) for s in scenes)
+    steps += sum(len(s.points(settings.quick)) for s in sweeps) + (1 if sweeps else 0)
     bar = tqdm(total=steps, file=sys.stderr, unit="step", dynamic_ncols=True,
                disable=not (sys.stderr.isatty() if progress is None else progress))
     started = datetime.datetime.now(datetime.timezone.utc)
@@ -303,6 +349,12 @@ def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.Pat
 
     try:
         results = [_report_scene(scene, out_dir, settings, backend, use_cache, advance) for scene in scenes]
+        sweep_results = [run_sweep(sweep, quick=settings.quick, backend=sweep_backend, use_cache=use_cache,
+                                   progress=advance) for sweep in sweeps]
+        if sweep_results:
+            from .sweep_report import write_sweep_report
+            advance("sweeps: curves and page")
+            write_sweep_report(sweep_results, out_dir / "sweeps", report_link="../index.html")
     finally:
         bar.close()
     charts.plot_summary(out_dir / "charts" / "summary",
@@ -310,12 +362,49 @@ def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.Pat
     document = {"schema": REPORT_SCHEMA, "generated": started.isoformat(timespec="seconds"),
                 "seconds": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
                 "settings": settings.to_dict(), "scored_images": metrics.SCORED_IMAGES,
-                "system": _system(backend), "checks": _checks(results), "scenes": results}
+                "system": _system(backend), "checks": _checks(results), "scenes": results,
+                "sweeps": _sweep_entries(sweep_results)}
     _write_text(out_dir / "metrics.json", json.dumps(_json_safe(document), indent=1, allow_nan=False) + "\n")
     _write_text(out_dir / "metrics.csv", _csv(results))
     _write_text(out_dir / "summary.md", _summary_markdown(document))
     _write_text(out_dir / "index.html", _html(document))
     return out_dir / "index.html"
+
+
+def _sweep_entries(results: Sequence[SweepResult]) -> list[dict[str, Any]]:
+    """Each sweep's entry of ``metrics.json``: what was swept and every line's breaking point."""
+    from .sweep_report import breaking_point_rows
+    entries = []
+    for result in results:
+        sweep = result.sweep
+        rows = breaking_point_rows([result])
+        lines = []
+        for (method, fresnel), row in zip(sweep.lines, rows):
+            values = result.curve(row["line"])[0]
+            lines.append({"label": row["line"], "method": method, "fresnel": fresnel,
+                          "breaking_point": row["breaking_point"], "first_value": row["first_value"],
+                          "last_value": row["last_value"], "worst": row["worst"],
+                          "reading": _reading(row, values, sweep.failure.metric)})
+        entries.append({"name": sweep.name, "file": sweep.path.name, "description": sweep.description,
+                        "parameter": sweep.parameter, "axis_label": sweep.axis_label,
+                        "failure": sweep.failure.describe(), "quick": result.quick,
+                        "points": len(dict.fromkeys(r["value"] for r in result.rows)),
+                        "curve": f"sweeps/{sweep.name}.png", "lines": lines})
+    return entries
+
+
+def _reading(row: dict, values: Sequence, metric: str) -> str:
+    """One line on a breaking point: the last value run at which the line passes, the first at which it
+    fails, and its worst score."""
+    unit = " dB" if metric == "psnr" else ""
+    worst = "no score" if row["worst"] is None or not math.isfinite(row["worst"]) else f"{row['worst']:.3g}{unit}"
+    broken = row["breaking_point"]
+    if broken is None:
+        return f"holds over the whole range, {row['first_value']:g} to {row['last_value']:g} (worst {worst})"
+    at = values.index(broken)
+    if at == 0:
+        return f"fails from the first value, {broken:g} (worst {worst})"
+    return f"passes at {values[at - 1]:g}, fails at the next value, {broken:g} (worst {worst})"
 
 
 def _rungs(result: dict) -> list[timing.Rung]:
@@ -481,6 +570,17 @@ def _summary_markdown(document: dict) -> str:
             lines.append(f"| {e['label']} | {_ms(e['seconds'])} | {_f(e['psnr'])} | {_f(e['psnr_masked'])} "
                          f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} | {_f(e['relmse_masked'], 4)} |")
         lines += ["", "Equal time:", "", charts.equal_time_markdown(r["equal_time"])]
+    if document["sweeps"]:
+        quick = " (quick runs: few points, small images)" if any(s["quick"] for s in document["sweeps"]) else ""
+        lines += ["", "## Stability sweeps", "",
+                  f"Breaking value: the first value, easy to hard, at which a method fails the sweep's threshold"
+                  f"{quick}. Curves: sweeps/index.html.", "",
+                  "| sweep | method | failure | breaking value | reading |", "|---|---|---|---:|---|"]
+        for s in document["sweeps"]:
+            for line in s["lines"]:
+                value = "–" if line["breaking_point"] is None else f"{line['breaking_point']:g}"
+                lines.append(f"| {s['name']} | {line['label']} | {s['failure']} | {value} | {line['reading']} |")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -505,7 +605,8 @@ def _html(document: dict) -> str:
     page = _template("index.html")
     for key, value in (("{{style}}", _template("report.css")), ("{{script}}", _template("report.js")),
                        ("{{data}}", data), ("{{body}}", "\n".join(body)),
-                       ("{{title}}", _e(f"envmap-compare report ({len(document['scenes'])} scenes)"))):
+                       ("{{title}}", _e(f"envmap-compare report ({len(document['scenes'])} scenes"
+                                        + (f", {len(document['sweeps'])} sweeps)" if document["sweeps"] else ")")))):
         page = page.replace(key, value)
     return page
 
@@ -536,7 +637,7 @@ def _html_header(document: dict) -> str:
 <p class="lede">Each cube-map method of <code>envmap_core</code> against a Mitsuba 3 reference, with its time per
 frame, and the path tracer's accuracy at 1 to {settings['ladder_spp'][-1]} samples per pixel for comparison.
 {'<strong>Quick report</strong> (small resolution, fewer path-tracing rungs): for CI, not for numbers.' if settings['quick'] else ''}</p>
-<nav>Scenes: {nav} · <a href="#charts">charts</a> · <a href="#system">system</a> ·
+<nav>Scenes: {nav} · <a href="#charts">charts</a> ·{' <a href="#sweeps">stability sweeps</a> ·' if document['sweeps'] else ''} <a href="#system">system</a> ·
 <a href="metrics.json">metrics.json</a> · <a href="metrics.csv">metrics.csv</a> · <a href="summary.md">summary.md</a></nav>
 <details class="howto" open><summary>How to read this page</summary>
 <ul>
@@ -636,6 +737,7 @@ def _html_footer(document: dict) -> str:
 <figure class="chart"><img src="charts/summary.png" alt="accuracy against time, all scenes">
 <figcaption>Every scene: colour = scene, marker = method; curves = path tracing (<a href="charts/summary.svg">SVG</a>).</figcaption></figure>
 </section>
+{_html_sweeps(document['sweeps']) if document['sweeps'] else ''}
 <section id="system"><h2>System</h2>
 <table class="system"><tbody>{versions}
 <tr><th scope="row">Mitsuba variant</th><td>{_e(system['variant'])}</td></tr>
@@ -644,3 +746,38 @@ def _html_footer(document: dict) -> str:
 <tr><th scope="row">generated</th><td>{_e(document['generated'])}, in {document['seconds']:.0f} s</td></tr>
 </tbody></table></section>
 <pre id="selftest" hidden></pre>"""
+
+
+
+def _html_sweeps(sweeps: Sequence[dict]) -> str:
+    """The "Stability sweeps" section: the breaking-point table, then every sweep's failure curve."""
+    rows = []
+    for s in sweeps:
+        for k, line in enumerate(s["lines"]):
+            head = "" if k else (
+                f"<th scope=\"row\" rowspan=\"{len(s['lines'])}\"><a href=\"#sweep-{_e(s['name'])}\">"
+                f"{_e(s['name'])}</a><div class=\"sub\">{_e(s['axis_label'])}; fails when {_e(s['failure'])}</div></th>")
+            broken = line["breaking_point"]
+            value = "holds" if broken is None else _e(f"{broken:g}")
+            first = ' class="first"' if k == 0 else ""
+            rows.append(f"<tr{first}>{head}<td class=\"line\">{_e(line['label'])}</td>"
+                        f"<td class=\"{'ok' if broken is None else 'bad'}\">{value}</td>"
+                        f"<td class=\"reading\">{_e(line['reading'])}</td></tr>")
+    figures = "".join(
+        f"""<figure class="chart" id="sweep-{_e(s['name'])}"><img src="sweeps/{_e(s['name'])}.png" alt="failure curve of the {_e(s['name'])} sweep">
+<figcaption><b>{_e(s['name'])}</b>: {_e(s['description'])} ({s['points']} points;
+<a href="sweeps/{_e(s['name'])}.svg">SVG</a>, <a href="sweeps/{_e(s['name'])}.csv">CSV</a>)</figcaption></figure>
+""" for s in sweeps)
+    quick = any(s["quick"] for s in sweeps)
+    return f"""<section id="sweeps"><h2>Stability sweeps</h2>
+<p class="lede">Each sweep varies one scene parameter, from easy to hard, and scores every method against the
+Mitsuba reference at every value. A method's <b>breaking value</b> is the first value at which its score is worse
+than the sweep's threshold; “holds”: it never is.
+{'<strong>Quick runs</strong> (few points, small images): for CI, not for numbers.' if quick else ''}</p>
+<nav>The sweeps' own page, with every point's score: <a href="sweeps/index.html">sweeps/index.html</a> ·
+<a href="sweeps/breaking_points.csv">breaking_points.csv</a> · <a href="sweeps/sweeps.json">sweeps.json</a></nav>
+<table class="sweeps"><thead><tr><th>sweep</th><th>method</th><th class="num">breaking value</th><th>reading</th></tr></thead>
+<tbody>{''.join(rows)}</tbody></table>
+<div class="sweep-curves">
+{figures}</div>
+</section>"""

@@ -16,8 +16,9 @@ are drawn at the top of the axis and written as null in JSON, ``inf`` in CSV; so
 than 50 dB above the threshold (the axis stops there, so that the threshold region stays legible).
 NaN (nothing to score, or a non-finite image) is a gap in the curve, null / ``nan``. A sweep with
 ``axis = "points"`` places its values evenly, labelled with the values. The page uses the accuracy
-report's stylesheet and links back to it (``../latest/index.html``). Figures use matplotlib's
-object API (no pyplot state); every file is written atomically.
+report's stylesheet and links back to it (``report_link``: ``../latest/index.html`` by default,
+``../index.html`` inside the accuracy report). Figures use matplotlib's object API (no pyplot
+state); every file is written atomically.
 """
 
 from __future__ import annotations
@@ -168,8 +169,11 @@ def _csv_value(value) -> str:
 
 # ---------------------------------------------------------------------------- the page
 
-def write_sweep_report(results: Sequence[SweepResult], out_dir: str | Path) -> Path:
+def write_sweep_report(results: Sequence[SweepResult], out_dir: str | Path, *,
+                       report_link: str = "../latest/index.html") -> Path:
     """Write curves, tables and the page for ``results`` into ``out_dir``; return the page's path.
+
+    ``report_link`` is the accuracy report's page, relative to ``out_dir`` (the page's first link).
 
     Raises
     ------
@@ -188,7 +192,7 @@ def write_sweep_report(results: Sequence[SweepResult], out_dir: str | Path) -> P
     _write_text(out_dir / "breaking_points.csv", _csv_text(table, list(table[0]) if table else ["sweep"]))
     document = {"schema": 1, "sweeps": [sweep_document(r) for r in results]}
     _write_text(out_dir / "sweeps.json", json.dumps(document, indent=1, allow_nan=False) + "\n")
-    _write_text(out_dir / "index.html", _page(results, table))
+    _write_text(out_dir / "index.html", _page(results, table, report_link))
     return out_dir / "index.html"
 
 
@@ -218,7 +222,7 @@ def _number(value, digits=3) -> str:
     return f"{value:.{digits}g}" if isinstance(value, float) else str(value)
 
 
-def _page(results: Sequence[SweepResult], table: Sequence[dict]) -> str:
+def _page(results: Sequence[SweepResult], table: Sequence[dict], report_link: str) -> str:
     rows = "".join(
         f"<tr><td><a href=\"#sweep-{_e(r['sweep'])}\">{_e(r['sweep'])}</a></td><td>{_e(r['line'])}</td>"
         f"<td>{_e(r['parameter'])}</td><td>{_e(r['failure'])}</td>"
@@ -234,7 +238,7 @@ def _page(results: Sequence[SweepResult], table: Sequence[dict]) -> str:
 reference at every value. A method's <b>breaking point</b> is the first value, in sweep order (easy to hard),
 at which its score is worse than the sweep's threshold.
 {'<strong>Quick run</strong> (few points, small images): for CI, not for numbers.' if quick else ''}</p>
-<nav><a href="../latest/index.html">accuracy report</a> · <a href="sweeps.json">sweeps.json</a> ·
+<nav><a href="{_e(report_link)}">accuracy report</a> · <a href="sweeps.json">sweeps.json</a> ·
 <a href="breaking_points.csv">breaking_points.csv</a></nav>
 <p class="{'note' if nonfinite == 0 else 'bad'}">NaN/Inf values in the rendered images: {nonfinite}.</p>
 </header>

@@ -4,6 +4,8 @@ import csv
 import json
 import math
 import re
+import shutil
+import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -12,6 +14,7 @@ import pytest
 
 from compare import report
 from compare.errors import InputError
+from compare.sweep import SweepBackend
 from envmap_core.scene import SceneError
 
 MIRROR = """schema = 1
@@ -29,6 +32,36 @@ material = { type = "%s" }
 """
 
 TINY = report.ReportSettings(width=32, ss=1, ladder_spp=(1, 4, 16), quick=True)
+
+SWEEP_BASE = """schema = 1
+[camera]
+resolution = [32, 32]
+[environment]
+kind = "box"
+half_size = 4.0
+procedural = "grid"
+face_size = 16
+[[objects]]
+name = "ball"
+shape = "sphere"
+tessellation = 16
+scale = 0.5
+material = { type = "mirror" }
+"""
+
+SWEEP = """schema = 1
+description = "ball moved off the probe centre"
+scene = "base/base.toml"
+parameter = "objects[0].position[0]"
+values = %s
+methods = ["per_pixel_eye", "box_projected"]
+[failure]
+metric = "psnr"
+threshold = 30.0
+[quick]
+points = 3
+resolution = [32, 32]
+"""
 
 
 def _write_scenes(folder: Path) -> list[Path]:
@@ -78,6 +111,43 @@ class FakeBackend:
         return report.Backend(tuple(offsets), tuple(fresnel), render, reference, render_path, lambda: "synthetic")
 
 
+def _write_sweeps(folder: Path) -> list[Path]:
+    """Two sweeps of the ball's offset (in ``folder/sweeps``, base scene in ``folder/sweeps/base``)."""
+    (folder / "sweeps" / "base").mkdir(parents=True, exist_ok=True)
+    (folder / "sweeps" / "base" / "base.toml").write_text(SWEEP_BASE)
+    paths = []
+    for name, values in (("offset", "[0.0, 1.0, 2.0]"), ("offset_far", "[2.0, 3.0, 4.0]")):
+        path = folder / "sweeps" / f"{name}.toml"
+        path.write_text(SWEEP % values)
+        paths.append(path)
+    return paths
+
+
+class FakeSweepBackend:
+    """Synthetic sweep renderers: per_pixel_eye's error grows with the offset (fails from 2.0);
+    box_projected is exact."""
+
+    def __init__(self):
+        self.calls = {"reference": 0, "render": 0}
+
+    def backend(self) -> SweepBackend:
+        def reference(scene, ss, geometry, use_cache):
+            self.calls["reference"] += 1
+            width, height = scene.camera.resolution
+            return np.full((height, width, 3), 0.5, np.float32)
+
+        def render(scene, lines, ss):
+            self.calls["render"] += 1
+            width, height = scene.camera.resolution
+            offset = scene.objects[0].position[0]
+            mask = np.zeros((height, width), bool)
+            mask[height // 4:3 * height // 4, width // 4:3 * width // 4] = True
+            return [(np.full((height, width, 3), 0.5 + (0.0 if method == "box_projected" else 0.03 * offset),
+                             np.float32), mask) for method, _ in lines]
+
+        return SweepBackend(render, reference)
+
+
 class _Links(HTMLParser):
     def __init__(self):
         super().__init__()
@@ -97,7 +167,8 @@ def synthetic_report(tmp_path_factory):
     folder = tmp_path_factory.mktemp("report")
     fake = FakeBackend()
     index = report.write_report(_write_scenes(folder), folder / "out", settings=TINY, backend=fake.backend(),
-                                progress=False)
+                                progress=False, sweep_paths=_write_sweeps(folder),
+                                sweep_backend=FakeSweepBackend().backend())
     return index, fake
 
 
@@ -191,7 +262,8 @@ def test06_scene_files(tmp_path):
 def test07_library_prints_nothing(tmp_path, capsys):
     fake = FakeBackend()
     report.write_report(_write_scenes(tmp_path)[:1], tmp_path / "out", settings=TINY, backend=fake.backend(),
-                        progress=False)
+                        progress=False, sweep_paths=_write_sweeps(tmp_path)[:1],
+                        sweep_backend=FakeSweepBackend().backend())
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err == ""
 
@@ -201,6 +273,123 @@ def test08_cli_report_bad_input(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "out")]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.count("\n") == 1 and "no such scene file" in captured.err
+
+
+def test10_sweeps_section_links_and_files(synthetic_report):
+    index, _ = synthetic_report
+    out = index.parent
+    for name in ("index.html", "breaking_points.csv", "sweeps.json", "offset.png", "offset.svg", "offset.csv",
+                 "offset_far.png"):
+        assert (out / "sweeps" / name).stat().st_size > 0, name
+    text = index.read_text()
+    parser = _Links()
+    parser.feed(text)
+    assert "sweeps" in parser.ids and "#sweeps" in parser.links and "Stability sweeps" in text
+    for link in ("sweeps/index.html", "sweeps/breaking_points.csv", "sweeps/sweeps.json", "sweeps/offset.png",
+                 "sweeps/offset_far.png", "sweeps/offset.svg"):
+        assert link in parser.links, link
+    section = text[text.index('<section id="sweeps">'):]
+    section = section[:section.index("</section>")]
+    # the breaking-point table: a row per sweep x method, the breaking value and its reading
+    assert section.count("<tr") == 1 + 2 * 2
+    assert "passes at 1, fails at the next value, 2" in section and "holds over the whole range, 0 to 2" in section
+    assert "fails from the first value, 2" in section              # offset_far
+    # the sweep page links back to this report
+    assert 'href="../index.html"' in (out / "sweeps" / "index.html").read_text()
+
+
+def test11_sweeps_in_metrics_json_and_summary(synthetic_report):
+    out = synthetic_report[0].parent
+    document = json.loads((out / "metrics.json").read_text(),
+                          parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}"))
+    offset, far = document["sweeps"]
+    assert offset["name"] == "offset" and offset["quick"] is True and offset["curve"] == "sweeps/offset.png"
+    assert offset["failure"] == "masked psnr < 30" and offset["points"] == 3
+    by_line = {line["label"]: line for line in offset["lines"]}
+    assert by_line["per_pixel_eye"]["breaking_point"] == 2.0 and by_line["box_projected"]["breaking_point"] is None
+    assert by_line["box_projected"]["worst"] is None                 # identical images everywhere: PSNR inf
+    assert [line["breaking_point"] for line in far["lines"]] == [2.0, None]
+    text = (out / "summary.md").read_text()
+    assert "## Stability sweeps" in text and "| offset | per_pixel_eye | masked psnr < 30 | 2 |" in text
+    assert "| offset_far | box_projected | masked psnr < 30 | – |" in text
+
+
+def test12_bad_sweep_fails_before_rendering(tmp_path):
+    fake, fake_sweep = FakeBackend(), FakeSweepBackend()
+    good, bad = _write_sweeps(tmp_path)
+    bad.write_text((SWEEP % "[0.0, 1.0]").replace("box_projected", "box_projectd"))
+    with pytest.raises(InputError, match="offset_far.toml: methods"):
+        report.write_report(_write_scenes(tmp_path), tmp_path / "out", settings=TINY, backend=fake.backend(),
+                            progress=False, sweep_paths=[good, bad], sweep_backend=fake_sweep.backend())
+    with pytest.raises(InputError, match="already given"):
+        report.write_report(_write_scenes(tmp_path), tmp_path / "out", settings=TINY, backend=fake.backend(),
+                            progress=False, sweep_paths=[good, good], sweep_backend=fake_sweep.backend())
+    assert fake.calls == {"reference": 0, "render": 0, "path": 0} and fake_sweep.calls == {"reference": 0, "render": 0}
+    assert not (tmp_path / "out").exists()
+
+
+def test13_sweep_files(tmp_path):
+    assert report.sweep_files(sweeps_dir=tmp_path / "none") == []
+    paths = _write_sweeps(tmp_path)
+    assert report.sweep_files(sweeps_dir=tmp_path / "sweeps") == sorted(paths)       # not base/*.toml
+    with pytest.raises(InputError, match="no such sweep file"):
+        report.sweep_files([tmp_path / "nope.toml"])
+
+
+def test14_cli_report_picks_the_sweeps(tmp_path, monkeypatch, capsys):
+    from compare import cli
+    (tmp_path / "scenes").mkdir()
+    scenes = _write_scenes(tmp_path / "scenes")
+    sweeps = _write_sweeps(tmp_path / "scenes")
+    calls = []
+    monkeypatch.setattr(cli, "REPO_SCENES", tmp_path / "scenes")
+    monkeypatch.setattr(report, "write_report", lambda scenes, out, **kw: calls.append(
+        ([Path(s).name for s in scenes], [Path(s).name for s in kw["sweep_paths"]])) or Path(out) / "index.html")
+    out = ["--out", str(tmp_path / "out")]
+    assert cli.main(["report", *out]) == 0                                      # everything
+    assert cli.main(["report", "--no-sweeps", *out]) == 0
+    assert cli.main(["report", str(scenes[0]), *out]) == 0                      # scenes given: no sweeps ...
+    assert cli.main(["report", str(scenes[0]), "--sweeps", str(sweeps[1]), *out]) == 0   # ... unless asked
+    assert calls == [(["glass_ball.toml", "mirror_ball.toml"], ["offset.toml", "offset_far.toml"]),
+                     (["glass_ball.toml", "mirror_ball.toml"], []),
+                     (["mirror_ball.toml"], []), (["mirror_ball.toml"], ["offset_far.toml"])]
+    capsys.readouterr()
+    assert cli.main(["report", "--sweeps", str(sweeps[0]), "--no-sweeps", *out]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def test15_cli_report_bad_sweep_file(tmp_path, capsys):
+    from compare.cli import main
+    scenes = _write_scenes(tmp_path)
+    sweep = _write_sweeps(tmp_path)[0]
+    sweep.write_text(SWEEP.replace("threshold = 30.0", "threshold = \"high\"") % "[0.0, 1.0]")
+    assert main(["report", str(scenes[0]), "--sweeps", str(sweep), "--out", str(tmp_path / "out")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1 and "offset.toml: failure.threshold" in captured.err
+    assert main(["report", str(scenes[0]), "--sweeps", str(tmp_path / "nope.toml"), "--out",
+                 str(tmp_path / "out")]) == 2
+    assert "no such sweep file" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+CHROMIUM = next((shutil.which(name) for name in ("chromium", "chromium-browser", "google-chrome")
+                 if shutil.which(name)), None)
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed")
+def test16_every_image_loads_in_chromium_sweeps_included(synthetic_report, tmp_path):
+    index, _ = synthetic_report
+    result = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                             "--disable-component-update", "--disable-sync", "--no-first-run",
+                             f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=10000", "--dump-dom",
+                             index.as_uri() + "#selftest"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    found = re.search(r'<pre id="selftest"[^>]*data-done="1"[^>]*>(.*?)</pre>', result.stdout, re.S)
+    assert found, "the page's self-test did not finish"
+    selftest = json.loads(found.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    assert selftest["broken"] == [] and selftest["in_page_broken"] == []
+    assert sum(1 for _ in re.finditer(r'<img src="sweeps/[^"]+\.png"', result.stdout)) == 2
 
 
 def _real_renderers_available() -> bool:
