@@ -76,7 +76,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from envmap_core.scene import read_toml
+from envmap_core.scene import KeyPath, KeyPathError, read_toml
 
 from .errors import InputError
 
@@ -220,24 +220,6 @@ class Thresholds:
 
 # ---------------------------------------------------------------------------- loading
 
-class _Located(Exception):
-    pass
-
-
-@dataclass(frozen=True)
-class _Where:
-    file: str
-    key: str = ""
-
-    def __truediv__(self, key) -> "_Where":
-        if isinstance(key, int):
-            return _Where(self.file, f"{self.key}[{key}]")
-        return _Where(self.file, f"{self.key}.{key}" if self.key else key)
-
-    def fail(self, message: str):
-        raise _Located(f"{self.file}: {self.key}: {message}" if self.key else f"{self.file}: {message}")
-
-
 def _show(value) -> str:
     if isinstance(value, tuple):
         value = list(value)
@@ -245,7 +227,7 @@ def _show(value) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def _keys(table: dict, required: Iterable[str], optional: Iterable[str], where: _Where):
+def _keys(table: dict, required: Iterable[str], optional: Iterable[str], where: KeyPath):
     required, optional = tuple(required), tuple(optional)
     for key in table:
         if key not in required + optional:
@@ -255,13 +237,13 @@ def _keys(table: dict, required: Iterable[str], optional: Iterable[str], where: 
             where.fail(f"missing key '{key}'")
 
 
-def _table(value, where: _Where) -> dict:
+def _table(value, where: KeyPath) -> dict:
     if not isinstance(value, dict):
         where.fail(f"expected a table, got {_show(value)}")
     return value
 
 
-def _number(value, where: _Where, *, finite=True, minimum=None) -> float:
+def _number(value, where: KeyPath, *, finite=True, minimum=None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         where.fail(f"expected a number, got {_show(value)}")
     value = float(value)
@@ -272,7 +254,7 @@ def _number(value, where: _Where, *, finite=True, minimum=None) -> float:
     return value
 
 
-def _integer(value, where: _Where, *, minimum=1) -> int:
+def _integer(value, where: KeyPath, *, minimum=1) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         where.fail(f"expected an integer, got {_show(value)}")
     if value < minimum:
@@ -280,19 +262,19 @@ def _integer(value, where: _Where, *, minimum=1) -> int:
     return value
 
 
-def _string(value, where: _Where) -> str:
+def _string(value, where: KeyPath) -> str:
     if not isinstance(value, str) or not value:
         where.fail(f"expected a non-empty string, got {_show(value)}")
     return value
 
 
-def _boolean(value, where: _Where) -> bool:
+def _boolean(value, where: KeyPath) -> bool:
     if not isinstance(value, bool):
         where.fail(f"expected true or false, got {_show(value)}")
     return value
 
 
-def _metric_table(value, where: _Where, *, numbers=True) -> dict[str, float]:
+def _metric_table(value, where: KeyPath, *, numbers=True) -> dict[str, float]:
     table = _table(value, where)
     for key in table:
         if _family(key) not in WARN_FLOOR:
@@ -310,8 +292,8 @@ def parse_thresholds(data: dict, path: str | Path = "thresholds.toml") -> Thresh
     """
     path = Path(path)
     try:
-        return _parse_root(data, _Where(path.name), path)
-    except _Located as error:
+        return _parse_root(data, KeyPath(path.name), path)
+    except KeyPathError as error:
         raise InputError(str(error)) from None
 
 
@@ -322,7 +304,7 @@ def load_thresholds(path: str | Path) -> Thresholds:
     return parse_thresholds(read_toml(path, error=InputError, kind=kind), path)
 
 
-def _parse_root(data: dict, where: _Where, path: Path) -> Thresholds:
+def _parse_root(data: dict, where: KeyPath, path: Path) -> Thresholds:
     _keys(data, ("schema", "settings", "case"), ("calibration",), where)
     if data["schema"] != SCHEMA:
         (where / "schema").fail(f"unsupported schema {_show(data['schema'])} (this version reads {SCHEMA})")
@@ -342,7 +324,7 @@ def _parse_root(data: dict, where: _Where, path: Path) -> Thresholds:
     return Thresholds(settings, tuple(entries), calibration, path)
 
 
-def _parse_settings(table: dict, where: _Where) -> Settings:
+def _parse_settings(table: dict, where: KeyPath) -> Settings:
     _keys(table, ("ss", "integrator", "groundtruth_ss"), ("width", "quick", "variant", "versions"), where)
     width = _integer(table["width"], where / "width") if "width" in table else None
     versions = _table(table.get("versions", {}), where / "versions")
@@ -354,7 +336,7 @@ def _parse_settings(table: dict, where: _Where) -> Settings:
                     versions={k: _string(v, where / "versions" / k) for k, v in versions.items()})
 
 
-def _parse_calibration(table: dict, where: _Where) -> Calibration:
+def _parse_calibration(table: dict, where: KeyPath) -> Calibration:
     names = [f.name for f in dataclasses.fields(Calibration)]
     _keys(table, (), names, where)
     values = {}
@@ -373,7 +355,7 @@ def _parse_calibration(table: dict, where: _Where) -> Calibration:
     return Calibration(**values)
 
 
-def _parse_case(table: dict, where: _Where) -> Entry:
+def _parse_case(table: dict, where: KeyPath) -> Entry:
     metrics = [key for key in table if key not in ("scene", "method", "fresnel")]
     for key in metrics:
         if key not in DIRECTIONS:
@@ -386,7 +368,7 @@ def _parse_case(table: dict, where: _Where) -> Entry:
     return Entry(key, {metric: _parse_limit(metric, table[metric], where / metric) for metric in metrics})
 
 
-def _parse_limit(metric: str, value, where: _Where) -> Limit:
+def _parse_limit(metric: str, value, where: KeyPath) -> Limit:
     table = _table(value, where)
     _keys(table, ("warn", "fail"), ("mean", "sigma"), where)
     limit = Limit(metric, _number(table["warn"], where / "warn"), _number(table["fail"], where / "fail"),
@@ -800,8 +782,8 @@ def _cases(scene_paths, settings, backend):
     """(scene at the run's width, [CaseKey]) per scene file: the report's enumeration."""
     from envmap_core.scene import load_scene
     from . import report
-    scenes = [report._resized(load_scene(path), settings.width) for path in scene_paths]
-    return [(scene, [CaseKey(scene.name, method, fresnel) for method, fresnel in report._variants(scene, backend)])
+    scenes = [report.resized(load_scene(path), settings.width) for path in scene_paths]
+    return [(scene, [CaseKey(scene.name, method, fresnel) for method, fresnel in report.variants(scene, backend)])
             for scene in scenes]
 
 

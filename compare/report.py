@@ -51,7 +51,7 @@ from .errors import InputError
 from .sweep import Sweep, SweepBackend, SweepResult, load_sweep, run_sweep
 
 __all__ = ["ReportSettings", "FULL", "QUICK", "Backend", "default_backend", "scene_has_glass",
-           "scene_files", "sweep_files", "write_report", "REPORT_SCHEMA"]
+           "scene_files", "sweep_files", "write_report", "REPORT_SCHEMA", "resized", "variants"]
 
 REPORT_SCHEMA = 1
 
@@ -185,7 +185,8 @@ def scene_has_glass(scene: Scene) -> bool:
                for o in scene.objects)
 
 
-def _resized(scene: Scene, width: int | None) -> Scene:
+def resized(scene: Scene, width: int | None) -> Scene:
+    """``scene`` rendered ``width`` pixels wide, its aspect ratio kept (unchanged for None)."""
     if width is None or width == scene.camera.resolution[0]:
         return scene
     old_width, old_height = scene.camera.resolution
@@ -193,7 +194,7 @@ def _resized(scene: Scene, width: int | None) -> Scene:
     return with_overrides(scene, {"camera.resolution": [width, height]})
 
 
-def _variants(scene: Scene, backend: Backend) -> list[tuple[str, str | None]]:
+def variants(scene: Scene, backend: Backend) -> list[tuple[str, str | None]]:
     """(method, fresnel mode or None) of every image the cube-map renderer makes for the scene."""
     modes = backend.fresnel_modes if scene_has_glass(scene) else (None,)
     return [(method, mode) for method in backend.methods for mode in modes]
@@ -223,7 +224,7 @@ def _report_scene(scene: Scene, out_dir: Path, settings: ReportSettings, backend
 
     # every cube-map method (and Fresnel mode), timed and scored
     entries, mask, diffs = [], None, {}
-    for method, fresnel in _variants(scene, backend):
+    for method, fresnel in variants(scene, backend):
         advance(f"{scene.name}: {_label(method, fresnel)}")
         timed, (image, own_mask) = timing.time_frames(
             lambda: backend.render(scene, method, frames_ss, fresnel or "exact"), frames=settings.frames)
@@ -329,7 +330,7 @@ def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.Pat
 
     if settings.frames < timing.MIN_FRAMES:
         raise InputError(f"frames must be >= {timing.MIN_FRAMES}, got {settings.frames}")
-    scenes = [_resized(load_scene(path), settings.width) for path in scene_paths]
+    scenes = [resized(load_scene(path), settings.width) for path in scene_paths]
     sweeps = _load_sweeps(sweep_paths)
     out_dir = Path(out_dir)
     try:
@@ -337,7 +338,7 @@ def write_report(scene_paths: Sequence[str | os.PathLike], out_dir: str | os.Pat
     except OSError as error:
         raise InputError(f"{out_dir}: cannot create the report folder ({error.strerror})") from None
     backend = backend or default_backend()
-    steps = sum(2 + len(_variants(s, backend)) + len(settings.ladder_spp) for s in scenes)
+    steps = sum(2 + len(variants(s, backend)) + len(settings.ladder_spp) for s in scenes)
     steps += sum(len(s.points(settings.quick)) for s in sweeps) + (1 if sweeps else 0)
     bar = tqdm(total=steps, file=sys.stderr, unit="step", dynamic_ncols=True,
                disable=not (sys.stderr.isatty() if progress is None else progress))

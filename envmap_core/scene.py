@@ -35,7 +35,7 @@ import numpy as np
 __all__ = [
     "SCHEMA", "SceneError", "Camera", "Sky", "Environment", "Mirror", "Glass", "Texture", "Diffuse",
     "Mix", "Material", "Object", "DirectionalLight", "Scene", "load_scene", "parse_scene",
-    "scene_to_dict", "dump_scene", "read_toml", "with_overrides", "scene_digest", "resolve_path",
+    "scene_to_dict", "dump_scene", "read_toml", "KeyPath", "KeyPathError", "with_overrides", "scene_digest", "resolve_path",
     "ENVIRONMENT_KINDS", "SHAPES", "DEFAULT_TESSELLATION", "PROCEDURAL_SOURCES", "MIX_SOURCES",
 ]
 
@@ -324,32 +324,33 @@ def read_toml(path: str | Path, *, error: type[Exception] = SceneError, kind: st
 def parse_scene(data: dict[str, Any], path: str | Path = "scene.toml") -> Scene:
     """Validate a scene given as the dict that ``tomllib`` reads; ``path`` names it in errors."""
     path = Path(path)
-    where = _Where(path.name, "")
+    where = KeyPath(path.name, "")
     try:
         return _parse_root(data, where, path)
-    except _Located as error:
+    except KeyPathError as error:
         raise SceneError(str(error)) from None
 
 
-class _Located(Exception):
-    pass
+class KeyPathError(Exception):
+    """Raised by :meth:`KeyPath.fail`; its message is the finished one-line error."""
 
 
 @dataclass(frozen=True)
-class _Where:
+class KeyPath:
+    """Where a value sits in a TOML file, for one-line errors: ``KeyPath("a.toml") / "objects" / 1``."""
     file: str
-    key: str
+    key: str = ""
 
-    def __truediv__(self, key) -> "_Where":
+    def __truediv__(self, key) -> "KeyPath":
         if isinstance(key, int):
-            return _Where(self.file, f"{self.key}[{key}]")
-        return _Where(self.file, f"{self.key}.{key}" if self.key else key)
+            return KeyPath(self.file, f"{self.key}[{key}]")
+        return KeyPath(self.file, f"{self.key}.{key}" if self.key else key)
 
     def fail(self, message: str):
-        raise _Located(f"{self.file}: {self.key}: {message}" if self.key else f"{self.file}: {message}")
+        raise KeyPathError(f"{self.file}: {self.key}: {message}" if self.key else f"{self.file}: {message}")
 
 
-def _parse_root(data, where: _Where, path: Path) -> Scene:
+def _parse_root(data, where: KeyPath, path: Path) -> Scene:
     _check_keys(data, ("schema", "description", "camera", "environment", "objects", "lights"), where)
     if "schema" not in data:
         where.fail(f"missing key 'schema' (this version reads schema = {SCHEMA})")
@@ -388,7 +389,7 @@ def _array_of_tables(data, key, where, *, required) -> list[dict]:
     return tables
 
 
-def _check_keys(table: dict, known, where: _Where):
+def _check_keys(table: dict, known, where: KeyPath):
     for key in table:
         if key not in known:
             close = difflib.get_close_matches(key, known, n=1)
@@ -396,7 +397,7 @@ def _check_keys(table: dict, known, where: _Where):
             (where / key).fail(f"unknown key{hint}")
 
 
-def _parse_dataclass(cls, table: dict, where: _Where, *, parsed=None):
+def _parse_dataclass(cls, table: dict, where: KeyPath, *, parsed=None):
     """Build ``cls`` from ``table`` with each field's parser; absent keys take the field's default.
 
     ``parsed`` holds fields already parsed by the caller (nested tables).
@@ -413,7 +414,7 @@ def _parse_dataclass(cls, table: dict, where: _Where, *, parsed=None):
     return cls(**values)
 
 
-def _apply(parse, value, where: _Where):
+def _apply(parse, value, where: KeyPath):
     try:
         return parse(value, where)
     except _Invalid as error:
@@ -424,7 +425,7 @@ def _first_line(error) -> str:
     return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
 
 
-def _check_camera(camera: Camera, where: _Where):
+def _check_camera(camera: Camera, where: KeyPath):
     forward = np.subtract(camera.target, camera.origin)
     if np.linalg.norm(forward) < 1e-12:
         (where / "target").fail("target coincides with origin")
@@ -432,7 +433,7 @@ def _check_camera(camera: Camera, where: _Where):
         (where / "up").fail("up is parallel to the viewing direction")
 
 
-def _parse_environment(table: dict, where: _Where, path: Path) -> Environment:
+def _parse_environment(table: dict, where: KeyPath, path: Path) -> Environment:
     env = _parse_dataclass(Environment, table, where, parsed={"sky": None})
     given = [name for name in _ENV_SOURCES if getattr(env, name) is not None]
     if len(given) != 1:
@@ -456,7 +457,7 @@ def _parse_environment(table: dict, where: _Where, path: Path) -> Environment:
     return env
 
 
-def _parse_object(table: dict, where: _Where, path: Path) -> Object:
+def _parse_object(table: dict, where: KeyPath, path: Path) -> Object:
     _check_keys(table, tuple(f.name for f in dataclasses.fields(Object)), where)
     material = _parse_material(table.get("material"), where / "material", path)
     obj = _parse_dataclass(Object, table, where, parsed={"material": material})
@@ -477,7 +478,7 @@ def _parse_object(table: dict, where: _Where, path: Path) -> Object:
     return obj
 
 
-def _parse_material(table, where: _Where, path: Path) -> Material:
+def _parse_material(table, where: KeyPath, path: Path) -> Material:
     if table is None:
         where.fail("missing key (e.g. material = { type = \"mirror\" })")
     if not isinstance(table, dict):
@@ -494,7 +495,7 @@ def _parse_material(table, where: _Where, path: Path) -> Material:
     return material
 
 
-def _check_mix(mix: Mix, where: _Where) -> Mix:
+def _check_mix(mix: Mix, where: KeyPath) -> Mix:
     total = sum(getattr(mix, name) for name in MIX_SOURCES)
     if abs(total - 1.0) > 1e-6:
         where.fail(f"weights {', '.join(MIX_SOURCES)} must sum to 1, got {total:.9g}")
@@ -510,13 +511,13 @@ def _check_mix(mix: Mix, where: _Where) -> Mix:
                                        if getattr(mix, key) is None and getattr(mix, needs[key]) > 0})
 
 
-def _parse_light(table: dict, where: _Where) -> DirectionalLight:
+def _parse_light(table: dict, where: KeyPath) -> DirectionalLight:
     if table.get("type", "directional") != "directional":
         (where / "type").fail(f"expected 'directional', got {_show(table.get('type'))}")
     return _parse_dataclass(DirectionalLight, {k: v for k, v in table.items() if k != "type"}, where)
 
 
-def _check_unique_names(objects, where: _Where):
+def _check_unique_names(objects, where: KeyPath):
     seen = set()
     for i, obj in enumerate(objects):
         if obj.name in seen:
@@ -524,7 +525,7 @@ def _check_unique_names(objects, where: _Where):
         seen.add(obj.name)
 
 
-def _check_lights_used(scene: Scene, where: _Where):
+def _check_lights_used(scene: Scene, where: KeyPath):
     lit = any(isinstance(o.material, Diffuse) or (isinstance(o.material, Mix) and o.material.diffuse > 0)
               for o in scene.objects)
     if scene.lights and not lit:
@@ -536,7 +537,7 @@ def resolve_path(scene_path: str | Path, relative: str) -> Path:
     return (Path(scene_path).parent / relative).resolve()
 
 
-def _check_image(scene_path: Path, relative: str, where: _Where):
+def _check_image(scene_path: Path, relative: str, where: KeyPath):
     from .image_io import ImageError, check_finite, read_image
     resolved = resolve_path(scene_path, relative)
     if not resolved.is_file():
