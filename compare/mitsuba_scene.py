@@ -184,7 +184,7 @@ def _walls(cubemap: CubeMap, centre: np.ndarray, half_size: float) -> dict:
     ``d = s S_f + t T_f + N_f`` is the face table's inverse. Its normal, the object +z, is ``-N_f``:
     into the box.
     """
-    padded = _padded_faces(cubemap)
+    padded = cubemap.padded_faces
     n = cubemap.face_size
     k = (n + 2) / n
     walls = {}
@@ -204,28 +204,6 @@ def _walls(cubemap: CubeMap, centre: np.ndarray, half_size: float) -> dict:
             "emitter": {"type": "area", "radiance": _bitmap(padded[f])},
         }
     return walls
-
-
-def _padded_faces(cubemap: CubeMap) -> np.ndarray:
-    """float32 [6, N+2, N+2, C]: each face with a 1-texel border from its neighbours.
-
-    Border texels take the neighbouring face's texel that their centre's direction falls in; a
-    border corner is the mean of the 3 texels meeting at the cube corner (ARB_seamless_cube_map,
-    as :class:`~envmap_core.cubemap.CubeMap`'s bilinear filter).
-    """
-    n = cubemap.face_size
-    padded = np.zeros((6, n + 2, n + 2, cubemap.channels), np.float32)
-    padded[:, 1:-1, 1:-1] = cubemap.faces
-    ring = np.zeros((n + 2, n + 2), bool)
-    ring[[0, -1], 1:-1] = ring[1:-1, [0, -1]] = True
-    face, row, col = np.nonzero(np.broadcast_to(ring, (6, n + 2, n + 2)))
-    dir_world = face_uv_to_direction(face, (col - 0.5) / n, (row - 0.5) / n)
-    padded[face, row, col] = cubemap.sample(dir_world, filter="nearest")
-    for corner, inner in ((0, 1), (n + 1, n)):
-        for corner_col, inner_col in ((0, 1), (n + 1, n)):
-            padded[:, corner, corner_col] = (padded[:, inner, inner_col] + padded[:, corner, inner_col]
-                                             + padded[:, inner, corner_col]) / 3
-    return padded
 
 
 def _extent(scene: Scene, centre: np.ndarray) -> float:

@@ -459,12 +459,17 @@ class CubeMap:
         cache = self.__dict__.setdefault("_device_textures", {})
         B = backend()
         if B.__name__ not in cache:
-            cache[B.__name__] = to_device(self._padded_faces)
+            cache[B.__name__] = to_device(self.padded_faces)
         return cache[B.__name__]
 
     @functools.cached_property
-    def _padded_faces(self) -> np.ndarray:
-        """The faces with their seamless 1-texel border: float32 [6, N+2, N+2, C]."""
+    def padded_faces(self) -> np.ndarray:
+        """The faces with their seamless 1-texel border: float32 [6, N+2, N+2, C].
+
+        A border texel is the neighbouring face's texel that its centre's direction falls in; a
+        border corner is the mean of the 3 texels meeting at the cube corner (ARB_seamless_cube_map).
+        Bilinear filtering inside a padded face is the seamless filter.
+        """
         return _pad_faces(self.faces)
 
 

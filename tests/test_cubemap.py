@@ -229,7 +229,7 @@ def test11_padded_border_and_corners():
     rng = np.random.default_rng(11)
     n = 4
     cubemap = CubeMap(rng.uniform(size=(6, n, n, 2)))
-    padded = cubemap._padded_faces
+    padded = cubemap.padded_faces
     assert padded.shape == (6, n + 2, n + 2, 2)
     assert np.array_equal(padded[:, 1:-1, 1:-1], cubemap.faces)
     # +X's right border (u > 1) continues onto -Z's left column, row for row
