@@ -19,7 +19,9 @@ The folder is ``$ENVMAP_CACHE`` if set, else ``.cache/groundtruth`` under the cu
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib
 import json
 import os
 import platform
@@ -39,7 +41,7 @@ from envmap_core.scene import Scene, scene_digest
 from . import groundtruth
 from .errors import InputError
 
-__all__ = ["FORMAT", "CACHE_ENV", "DEFAULT_CACHE_DIR", "CachedRender", "cache_dir", "cache_key",
+__all__ = ["FORMAT", "CACHE_ENV", "DEFAULT_CACHE_DIR", "CachedRender", "cache_dir", "cache_key", "code_digest",
            "render_cached"]
 
 FORMAT = 1                                   # bump when the meaning of an entry changes
@@ -66,10 +68,28 @@ def cache_dir(folder: str | os.PathLike | None = None) -> Path:
 
 
 def cache_key(scene: Scene, settings: dict) -> str:
-    """Hex SHA-256 of the scene digest, resolved settings, Mitsuba/drjit versions and :data:`FORMAT`."""
+    """Hex SHA-256 of the scene digest, resolved settings, Mitsuba/drjit versions, :data:`FORMAT`
+    and :func:`code_digest`, so that a change of the ground-truth code is a miss, never a stale hit."""
     payload = {"format": FORMAT, "scene": scene_digest(scene), "settings": settings,
-               "mitsuba": mi.__version__, "drjit": dr.__version__}
+               "mitsuba": mi.__version__, "drjit": dr.__version__, "code": code_digest()}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+# the modules whose code decides what the ground truth renders for a scene
+_GROUNDTRUTH_MODULES = ("compare.groundtruth", "compare.mitsuba_scene", "compare.variants",
+                        "envmap_core.scene", "envmap_core.camera", "envmap_core.geometry",
+                        "envmap_core.mesh", "envmap_core.cubemap", "envmap_core.environment",
+                        "envmap_core.sky", "envmap_core.image_io")
+
+
+@functools.cache
+def code_digest() -> str:
+    """Hex SHA-256 of the source of every module that decides the ground truth's pixels."""
+    digest = hashlib.sha256()
+    for name in _GROUNDTRUTH_MODULES:
+        digest.update(name.encode())
+        digest.update(Path(importlib.import_module(name).__file__).read_bytes())
+    return digest.hexdigest()
 
 
 def render_cached(scene: Scene, *, cache: str | os.PathLike | None = None, use_cache: bool = True,

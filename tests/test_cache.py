@@ -74,6 +74,17 @@ def test02_any_change_of_scene_or_setting_is_a_miss(tmp_path, renders):
     assert not render_cached(altered, cache=folder, ss=1).hit
 
 
+def test02b_a_change_of_the_ground_truth_code_is_a_miss(tmp_path, renders, monkeypatch):
+    scene = make_scene(tmp_path)
+    folder = tmp_path / "cache"
+    assert len(cache.code_digest()) == 64 and cache.code_digest() == cache.code_digest()
+    first = render_cached(scene, cache=folder, ss=1)
+    assert render_cached(scene, cache=folder, ss=1).hit
+    monkeypatch.setattr(cache, "code_digest", lambda: "0" * 64)   # as if groundtruth.py had been edited
+    changed = render_cached(scene, cache=folder, ss=1)
+    assert not changed.hit and changed.key != first.key
+
+
 @pytest.mark.parametrize("damage", ["truncate", "flip_byte", "delete_exr", "bad_json", "wrong_shape"])
 def test03_corrupt_entry_is_rendered_again(tmp_path, renders, damage):
     scene = make_scene(tmp_path)
