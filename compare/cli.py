@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("-o", "--output", type=Path, default=Path("reports/bench.json"))
     bench.add_argument("--quick", action="store_true", help="fewer sizes and frames")
     bench.add_argument("--gl-peer", type=Path, default=None,
-                       help="path of the OpenGL reference renderer gl_peer.py, timed in the same run")
+                       help="path of the OpenGL reference renderer gl_peer.py, timed in the same run (default $ENVMAP_GL_PEER)")
 
     groundtruth = commands.add_parser("groundtruth", help="render a scene's ray-traced reference")
     groundtruth.add_argument("scene", type=Path)

@@ -37,10 +37,10 @@ from .backend import backend_name
 from .scene import Camera, Environment, Mirror, Object, Scene
 
 __all__ = ["run_bench", "gl_peer_scene", "sphere_scene", "default_gl_peer", "time_frames",
-           "BENCH_SCHEMA", "GL_PEER_RELATIVE"]
+           "BENCH_SCHEMA", "GL_PEER_ENV"]
 
 BENCH_SCHEMA = 1
-GL_PEER_RELATIVE = Path("..") / "shared" / "bench" / "gl_peer.py"   # from the repository root
+GL_PEER_ENV = "ENVMAP_GL_PEER"   # environment variable naming the OpenGL peer gl_peer.py
 _METHODS = ("constant_eye", "per_pixel_eye", "box_projected")
 _REPO = Path(__file__).resolve().parent.parent
 
@@ -72,9 +72,10 @@ def sphere_scene(tessellation: int, resolution: int = 512) -> Scene:
 
 
 def default_gl_peer() -> Path | None:
-    """The OpenGL peer next to the repository (``../shared/bench/gl_peer.py``), if it is there."""
-    path = (_REPO / GL_PEER_RELATIVE).resolve()
-    return path if path.is_file() else None
+    """The OpenGL peer named by ``$ENVMAP_GL_PEER``, if that names a file."""
+    value = os.environ.get(GL_PEER_ENV)
+    path = Path(value) if value else None
+    return path if path is not None and path.is_file() else None
 
 
 # --------------------------------------------------------------------------- timing
@@ -263,7 +264,7 @@ def _gl_peer_section(gl_peer, scene: Scene, frames: int, resolutions, rounds: in
     """
     from .render import Renderer
     if gl_peer is None:
-        return {"available": False, "error": "gl_peer.py not found (pass --gl-peer PATH)"}
+        return {"available": False, "error": "gl_peer.py not given (pass --gl-peer PATH or set ENVMAP_GL_PEER)"}
     path = Path(gl_peer)
     if not path.is_file():
         return {"available": False, "error": f"no such file {str(path)!r}"}
