@@ -137,11 +137,7 @@ def scene_files(paths: Sequence[str | os.PathLike] = (), *, scenes_dir: str | os
         When a path does not exist, or there are no scenes.
     """
     if paths:
-        files = [Path(p) for p in paths]
-        for path in files:
-            if not path.is_file():
-                raise InputError(f"{path}: no such scene file")
-        return files
+        return _existing_files(paths, "scene file")
     files = sorted(Path(scenes_dir).glob("*.toml"))
     if not files:
         raise InputError(f"{scenes_dir}: no scene files (*.toml) found")
@@ -159,12 +155,17 @@ def sweep_files(paths: Sequence[str | os.PathLike] = (), *,
         When a path is not a file.
     """
     if paths:
-        files = [Path(p) for p in paths]
-        for path in files:
-            if not path.is_file():
-                raise InputError(f"{path}: no such sweep file")
-        return files
+        return _existing_files(paths, "sweep file")
     return sorted(p for p in Path(sweeps_dir).glob("*.toml") if p.is_file())
+
+
+def _existing_files(paths: Sequence[str | os.PathLike], kind: str) -> list[Path]:
+    """``paths`` as Paths; InputError naming the first that is not a file."""
+    files = [Path(p) for p in paths]
+    for path in files:
+        if not path.is_file():
+            raise InputError(f"{path}: no such {kind}")
+    return files
 
 
 def _load_sweeps(paths: Sequence[str | os.PathLike | Sweep]) -> list[Sweep]:
