@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from envmap_core.files import write_atomic
+from .metrics import FLOOR_MARGIN_DB, at_floor
 from .timing import Rung, equal_quality, equal_time
 
 __all__ = ["CHART_METRICS", "pareto_front", "plot_scene", "plot_summary", "equal_time_rows",
@@ -146,24 +147,34 @@ def plot_summary(stem, scenes: dict[str, tuple[Sequence[dict], Sequence[Rung]]])
 
 # ---------------------------------------------------------------------------- equal-time table
 
-def equal_time_rows(methods: Sequence[dict], ladder: Sequence[Rung]) -> list[dict[str, Any]]:
+def equal_time_rows(methods: Sequence[dict], ladder: Sequence[Rung], *,
+                    floor: float | None = None) -> list[dict[str, Any]]:
     """One row per method: its time and masked metrics, what path tracing reaches in that time,
     and the time path tracing needs for the method's masked PSNR.
 
     Row keys: ``label, seconds, psnr_masked, flip_masked, path_psnr_masked, path_flip_masked,
     path_spp, bound`` (see :func:`compare.timing.equal_time`), ``equal_psnr_seconds``,
-    ``equal_psnr_spp``, ``equal_psnr_bound`` (:func:`compare.timing.equal_quality`).
+    ``equal_psnr_spp``, ``equal_psnr_bound`` (:func:`compare.timing.equal_quality`), ``at_floor``.
+
+    ``floor``: the methods' reference's own error (masked PSNR). A method at it
+    (:func:`compare.metrics.at_floor`) is only known to be at least that good, so the path-tracing
+    time is the one for ``floor - FLOOR_MARGIN_DB``, a lower bound (``equal_psnr_bound`` ``"at_least"``).
     """
     rows = []
     for m in methods:
         psnr_at = equal_time(ladder, m["seconds"], "psnr_masked")
         flip_at = equal_time(ladder, m["seconds"], "flip_masked")
-        needed = equal_quality(ladder, m.get("psnr_masked", math.nan), "psnr_masked", higher_is_better=True)
-        rows.append({"label": m["label"], "seconds": m["seconds"], "psnr_masked": m.get("psnr_masked"),
+        value = m.get("psnr_masked", math.nan)
+        capped = at_floor(value, floor)
+        needed = equal_quality(ladder, floor - FLOOR_MARGIN_DB if capped else value, "psnr_masked",
+                               higher_is_better=True)
+        if capped and needed["bound"] is None:
+            needed = dict(needed, bound="at_least")
+        rows.append({"label": m["label"], "seconds": m["seconds"], "psnr_masked": value,
                      "flip_masked": m.get("flip_masked"), "path_psnr_masked": psnr_at["value"],
                      "path_flip_masked": flip_at["value"], "path_spp": psnr_at["spp"], "bound": psnr_at["bound"],
                      "equal_psnr_seconds": needed["seconds"], "equal_psnr_spp": needed["spp"],
-                     "equal_psnr_bound": needed["bound"]})
+                     "equal_psnr_bound": needed["bound"], "at_floor": capped})
     return rows
 
 
@@ -187,8 +198,10 @@ def equal_time_markdown(rows: Sequence[dict]) -> str:
             prefix = "≥ " if row["bound"] == "above" else ""
             path = (prefix + _cell(row["path_psnr_masked"]), _cell(row["path_flip_masked"], 3),
                     prefix + _cell(row["path_spp"], 0))
-        needed = {"below": "≤ " + _seconds(row["equal_psnr_seconds"]), "above": "> ladder"}.get(
+        needed = {"below": "≤ " + _seconds(row["equal_psnr_seconds"]), "above": "> ladder",
+                  "at_least": "≥ " + _seconds(row["equal_psnr_seconds"])}.get(
             row["equal_psnr_bound"], _seconds(row["equal_psnr_seconds"]))
-        lines.append(f"| {row['label']} | {_seconds(row['seconds'])} | {_cell(row['psnr_masked'])} "
+        psnr = "≥ floor" if row.get("at_floor") else _cell(row["psnr_masked"])
+        lines.append(f"| {row['label']} | {_seconds(row['seconds'])} | {psnr} "
                      f"| {_cell(row['flip_masked'], 3)} | {path[0]} | {path[1]} | {path[2]} | {needed} |")
     return "\n".join(lines) + "\n"

@@ -62,6 +62,15 @@ class Reference:
     ``geometry``: ``"mesh"`` (the renderer's triangles) or ``"analytic"`` (Mitsuba's spheres);
     ``paths``: which light paths count (:data:`compare.groundtruth.PATHS`: ``"all"``, or the
     two-transmission truths that split a refraction method's error by its cause).
+
+    Its own error, ``info["noise_floor_psnr"]`` (the masked PSNR a perfect renderer of the pixel
+    integral would score against it; ``info["floor"]`` says how it was measured), comes with it when
+
+    - ``jitter`` names seeds: the reference is the mean of the deterministic integrator's stratified
+      renders with those jitter seeds (an unbiased estimate of the pixel integral), the floor from
+      their spread (:func:`compare.metrics.noise_floor_psnr`);
+    - ``spp`` > 0: Mitsuba's path tracer's mean over ``seeds``, the floor from their spread;
+    - ``floor`` is True (fixed grid): the floor is its distance to the same reference at twice the grid.
     """
     scene: Scene
     ss: int
@@ -69,10 +78,13 @@ class Reference:
     paths: str = "all"
     spp: int = 0                    # > 0: Mitsuba's path tracer at spp per seed instead (rough surfaces)
     seeds: tuple[int, ...] = ()     # the path tracer's independent seeds; their mean is the reference
+    jitter: tuple[int, ...] = ()    # > 1 seeds: stratified renders of the deterministic integrator, their mean
+    floor: bool = False             # fixed grid: measure the floor at twice the grid
 
     @property
     def key(self) -> tuple:
-        return (scene_digest(self.scene), self.ss, self.geometry, self.paths, self.spp, self.seeds)
+        return (scene_digest(self.scene), self.ss, self.geometry, self.paths, self.spp, self.seeds, self.jitter,
+                self.floor)
 
     @property
     def integrator(self) -> str:
@@ -187,23 +199,35 @@ def _cubemap_renderer(scene: Scene):
 
 def _reference(reference: Reference, use_cache: bool, cache_dir: str | None):
     mask = Renderer(reference.scene).render("per_pixel_eye", ss=reference.ss).mask
+
+    def cached(**settings):
+        return cache.render_cached(reference.scene, cache=cache_dir, use_cache=use_cache, **settings)
+
     if reference.spp:
-        entries = [cache.render_cached(reference.scene, cache=cache_dir, use_cache=use_cache, integrator="path",
-                                       spp=reference.spp, seed=seed) for seed in reference.seeds]
-        images = [e.image for e in entries]
-        image = np.mean(images, axis=0).astype(np.float32)
+        entries = [cached(integrator="path", spp=reference.spp, seed=seed) for seed in reference.seeds]
         info = {"integrator": "path", "spp": reference.spp, "seeds": list(reference.seeds), "ss": None,
-                "geometry": reference.geometry, "paths": "all", "cached": all(e.hit for e in entries),
-                "seconds": sum(e.seconds for e in entries), "key": "+".join(e.key for e in entries),
-                "variant": entries[0].settings.get("variant"),
-                "noise_floor_psnr": metrics.noise_floor_psnr(images, mask=mask)}
-        return image, mask, info
-    entry = cache.render_cached(reference.scene, cache=cache_dir, use_cache=use_cache, integrator="deterministic",
-                                ss=reference.ss, geometry=reference.geometry, paths=reference.paths)
-    info = {"integrator": "deterministic", "ss": reference.ss, "geometry": reference.geometry, "paths": reference.paths,
-            "cached": entry.hit, "seconds": entry.seconds, "key": entry.key,
-            "max_depth": entry.settings.get("max_depth"), "variant": entry.settings.get("variant")}
-    return entry.image, mask, info
+                "geometry": reference.geometry, "paths": "all",
+                "floor": f"from the spread of {len(entries)} seeds"}
+    else:
+        grid = dict(integrator="deterministic", ss=reference.ss, geometry=reference.geometry, paths=reference.paths)
+        entries = [cached(**grid, jitter=seed) for seed in reference.jitter] or [cached(**grid)]
+        info = {"integrator": "deterministic", "ss": reference.ss, "geometry": reference.geometry,
+                "paths": reference.paths, "max_depth": entries[0].settings.get("max_depth")}
+        if reference.jitter:
+            info.update(jitter=list(reference.jitter),
+                        floor=f"from the spread of {len(entries)} jitter seeds")
+    images = [e.image for e in entries]
+    image = images[0] if len(images) == 1 else np.mean(images, axis=0).astype(np.float32)
+    info.update(cached=all(e.hit for e in entries), seconds=sum(e.seconds for e in entries),
+                key="+".join(e.key for e in entries), variant=entries[0].settings.get("variant"))
+    if len(images) > 1:
+        info["noise_floor_psnr"] = metrics.noise_floor_psnr(images, mask=mask)
+    elif reference.floor and 2 * reference.ss <= groundtruth.MAX_SS:
+        finer = cached(**dict(grid, ss=2 * reference.ss))
+        info.update(noise_floor_psnr=metrics.psnr(finer.image, image, mask=mask),
+                    floor=f"its distance to the same integrator at {2 * reference.ss}x{2 * reference.ss}",
+                    cached=info["cached"] and finer.hit, seconds=info["seconds"] + finer.seconds)
+    return image, mask, info
 
 
 def _path(scene: Scene, spp: int, seed: int):

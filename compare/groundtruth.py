@@ -26,6 +26,13 @@ Two integrators, on the scene that :func:`compare.mitsuba_scene.scene_dict` tran
     There is no randomness: the same input gives the same bits (sums are taken in a fixed
     order on the host).
 
+    ``jitter`` (a seed) moves each sample to a uniformly random point of its sub-pixel cell
+    (stratified sampling, numpy's generator seeded by ``jitter`` and the row band): the image is
+    then an unbiased estimate of the pixel's box integral, the value Mitsuba's ``path`` converges
+    to, where the fixed grid is a biased one on edges and fine texture (its samples repeat the same
+    offsets in every pixel). Two seeds' renders differ by the estimate's own error, which is
+    what the report's pixel-integral reference states as its noise floor.
+
     ``paths`` chooses which of those paths count (:data:`PATHS`):
 
     ``"all"`` (the default)
@@ -94,11 +101,12 @@ from .mitsuba_scene import DISTANT_MODES, ENV_WALL_PREFIX, GEOMETRIES, scene_dic
 from .variants import select_variant, use_variant
 
 __all__ = ["render", "trace_rays", "default_max_depth", "resolve_settings", "rough_objects", "INTEGRATORS",
-           "PATHS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
+           "PATHS", "MAX_SS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
 PATHS = ("all", "two_transmissions", "two_transmissions_only")   # path sets the deterministic integrator follows
 _REFLECTED = 3                         # two_transmissions: the stage of a path reflected at the first hit
+MAX_SS = 64               # the largest sub-pixel grid the deterministic integrator takes
 DEFAULT_SS = 6            # sub-pixel grid of the deterministic integrator: >= 49.9 dB against path at 4096 spp
 DEFAULT_SPP = 1024        # samples per pixel of the path integrator
 DEFAULT_EPS = 1e-5        # branches of smaller throughput are dropped
@@ -142,7 +150,7 @@ def _refuse_rough(scene: Scene) -> None:
 def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = None,
            spp: int | None = None, seed: int = 0, max_depth: int | None = None,
            geometry: str = "mesh", distant: str = "auto", variant: str | None = None,
-           eps: float = DEFAULT_EPS, paths: str = "all",
+           eps: float = DEFAULT_EPS, paths: str = "all", jitter: int | None = None,
            progress: Callable[[float], None] | None = None) -> np.ndarray:
     """Render the scene's ground truth with Mitsuba.
 
@@ -171,6 +179,9 @@ def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = 
         ``deterministic`` drops branches whose throughput is at most ``eps``.
     paths : {"all", "two_transmissions", "two_transmissions_only"}, keyword-only
         The paths ``deterministic`` follows (module docstring); ``path`` follows all.
+    jitter : int, keyword-only
+        ``deterministic``: the seed of the stratified jitter within each sub-pixel cell (module
+        docstring); None (the default): the cells' centres, the fixed grid.
     progress : callable, keyword-only
         Called with the fraction done, in [0, 1].
 
@@ -187,14 +198,15 @@ def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = 
         mirror given to the deterministic integrator.
     """
     settings = resolve_settings(scene, integrator=integrator, ss=ss, spp=spp, seed=seed, max_depth=max_depth,
-                                geometry=geometry, distant=distant, variant=variant, eps=eps, paths=paths)
+                                geometry=geometry, distant=distant, variant=variant, eps=eps, paths=paths,
+                                jitter=jitter)
     use_variant(settings["variant"], integrator=integrator)
     mi_scene = mi.load_dict(scene_dict(scene, geometry=geometry, distant=distant, max_depth=settings["max_depth"],
                                        spp=settings["spp"] or 1, seed=settings["seed"] or 0))
     if integrator == "path":
         return _render_path(mi_scene, settings["spp"], settings["seed"], progress)
     return _render_deterministic(scene, mi_scene, settings["ss"], settings["max_depth"], settings["eps"],
-                                 settings["paths"], progress)
+                                 settings["paths"], progress, settings["jitter"])
 
 
 def trace_rays(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, max_depth: int | None = None,
@@ -244,11 +256,11 @@ def trace_rays(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, max
 def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int | None = None,
                      spp: int | None = None, seed: int = 0, max_depth: int | None = None,
                      geometry: str = "mesh", distant: str = "auto", variant: str | None = None,
-                     eps: float = DEFAULT_EPS, paths: str = "all") -> dict:
+                     eps: float = DEFAULT_EPS, paths: str = "all", jitter: int | None = None) -> dict:
     """The settings :func:`render` will use, every default filled in (a cache key's input).
 
     Settings an integrator does not use are None (``spp`` and ``seed`` for ``deterministic``,
-    ``ss``, ``eps`` and ``paths`` for ``path``), so they do not tell two equal renders apart.
+    ``ss``, ``eps``, ``paths`` and ``jitter`` for ``path``), so they do not tell two equal renders apart.
 
     Raises
     ------
@@ -266,11 +278,13 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
             raise InputError("--spp is for the path integrator; the deterministic one takes --ss")
         _refuse_rough(scene)
         ss = DEFAULT_SS if ss is None else ss
-        if isinstance(ss, bool) or not isinstance(ss, int) or not 1 <= ss <= 64:
-            raise InputError(f"ss must be an integer in [1, 64], got {ss!r}")
+        if isinstance(ss, bool) or not isinstance(ss, int) or not 1 <= ss <= MAX_SS:
+            raise InputError(f"ss must be an integer in [1, {MAX_SS}], got {ss!r}")
         if not (isinstance(eps, (int, float)) and 0 <= eps < 1):
             raise InputError(f"eps must be in [0, 1), got {eps!r}")
         _check_paths(paths)
+        if jitter is not None and (isinstance(jitter, bool) or not isinstance(jitter, int) or jitter < 0):
+            raise InputError(f"jitter must be None or a non-negative integer seed, got {jitter!r}")
         seed = None
     else:
         if ss is not None:
@@ -282,6 +296,8 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
             raise InputError(f"seed must be a non-negative integer, got {seed!r}")
         if paths != "all":
             raise InputError(f"paths {paths!r} is for the deterministic integrator; the path one follows all paths")
+        if jitter is not None:
+            raise InputError("jitter is for the deterministic integrator; the path one samples at random anyway")
         eps = None
         paths = None
     max_depth = default_max_depth(scene) if max_depth is None else max_depth
@@ -290,7 +306,7 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
     variant = select_variant(variant, integrator=integrator)
     return {"integrator": integrator, "ss": ss, "spp": spp, "seed": seed, "max_depth": max_depth,
             "geometry": geometry, "distant": distant, "variant": variant,
-            "eps": None if eps is None else float(eps), "paths": paths}
+            "eps": None if eps is None else float(eps), "paths": paths, "jitter": jitter}
 
 
 def _check_paths(paths) -> None:
@@ -320,8 +336,9 @@ def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
 # --------------------------------------------------------------------------- deterministic
 
 def _render_deterministic(scene: Scene, mi_scene, ss: int, max_depth: int, eps: float, paths: str,
-                          progress) -> np.ndarray:
-    """The specular-chain integrator over the fixed ss x ss sub-pixel grid, in row bands."""
+                          progress, jitter: int | None = None) -> np.ndarray:
+    """The specular-chain integrator over the ss x ss sub-pixel grid (its cells' centres, or with
+    ``jitter`` a random point of each cell), in row bands."""
     frame = camera_frame(scene.camera)
     width, height = frame.width, frame.height
     sensor = mi_scene.sensors()[0]
@@ -333,6 +350,9 @@ def _render_deterministic(scene: Scene, mi_scene, ss: int, max_depth: int, eps: 
     for start in range(0, height * ss, rows_per_pass):
         stop = min(start + rows_per_pass, height * ss)
         block = p_screen[start:stop].reshape(-1, 2)
+        if jitter is not None:
+            rng = np.random.default_rng([jitter, start])
+            block = block + (rng.random(block.shape) - 0.5) / ss
         # film coordinates in [0, 1]^2, as Mitsuba's sensor takes them
         film = mi.Point2f(mi.Float(block[:, 0] / width), mi.Float(block[:, 1] / height))
         ray, _ = sensor.sample_ray(time=0.0, sample1=0.5, sample2=film, sample3=mi.Point2f(0.5, 0.5))

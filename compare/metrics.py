@@ -49,7 +49,7 @@ from skimage.metrics import structural_similarity
 
 from envmap_core.image_io import linear_to_srgb
 
-__all__ = ["noise_floor_psnr", "SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
+__all__ = ["noise_floor_psnr", "FLOOR_MARGIN_DB", "at_floor", "SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
            "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "score", "score_and_flip_map"]
 
 SCORED_IMAGES = "linear RGB clipped to [0, 1], then sRGB-encoded; data_range 1"
@@ -249,6 +249,18 @@ def noise_floor_psnr(images, *, mask=None) -> float:
         return math.inf
     mse = np.mean([10.0 ** (-p / 10.0) for p in finite])
     return float(-10.0 * math.log10(mse) + 10.0 * math.log10(2 * len(images)))
+
+
+FLOOR_MARGIN_DB = 3.0   # a masked PSNR this close to its reference's floor (or above it) reads "≥ floor"
+
+
+def at_floor(psnr_masked, floor) -> bool:
+    """True when a masked PSNR is within :data:`FLOOR_MARGIN_DB` of its reference's own error (or
+    above it): the reference, not what it scores, limits the number, which is then only a lower
+    bound ("≥ floor"). False for a missing or non-finite floor or score."""
+    if psnr_masked is None or floor is None or not math.isfinite(floor) or math.isnan(psnr_masked):
+        return False
+    return psnr_masked >= floor - FLOOR_MARGIN_DB
 
 
 def score(image_true, image_test, *, mask) -> dict[str, float]:

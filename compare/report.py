@@ -71,12 +71,13 @@ def _slug(method: MethodSpec, fresnel: str | None) -> str:
 def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[engine.Case]:
     """The engine's cases of the report: per scene, every method variant (timed) and every rung of the
     path-tracing ladder (timed); the methods scored against the deterministic reference on their own
-    grid, the ladder against it on ``settings.pixel_ss`` (the pixel integral; default the same grid);
+    grid (with its floor, :func:`compare.selection.reference`), the ladder against the pixel integral
+    (:func:`compare.selection.pixel_reference`);
     for a scene with glass, every method variant also against the two-transmission truth (untimed)."""
     cases = []
     methods = settings.chosen_methods()
     for scene in scenes:
-        reference = selection.reference(scene, settings)
+        reference = selection.reference(scene, settings, floor=True)
         for method, fresnel in scene_variants(scene, methods):
             cases.append(engine.method_case(f"{scene.name}/{_slug(method, fresnel)}", scene, method, reference,
                                             fresnel=fresnel, ss=settings.ss, frames=settings.frames,
@@ -89,10 +90,7 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[engi
                 cases.append(engine.method_case(f"{scene.name}/{_slug(method, fresnel)} vs {TWO_TRANSMISSIONS}", scene,
                                                 method, second, fresnel=fresnel, ss=settings.ss,
                                                 tag=(TWO_TRANSMISSIONS, scene.name, method, fresnel)))
-        # the ladder against the pixel integral (a finer grid) where the settings name one; a rough scene's
-        # path-traced reference already is one
-        fine = settings.pixel_ss and not selection.has_rough_surfaces(scene)
-        pixel = engine.Reference(scene, settings.pixel_ss) if fine else reference
+        pixel = selection.pixel_reference(scene, settings)
         for k, spp in enumerate(settings.ladder_spp):
             cases.append(engine.path_case(f"{scene.name}/path_{spp}spp", scene, spp, settings.seed + k, pixel,
                                           flip_map=True, tag=("path", scene.name, spp)))
@@ -156,18 +154,29 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     if mask is not None:
         _write_png(folder / "mask.png", np.repeat(mask[..., None], 3, -1).astype(np.float32))
 
+    # the references' own errors: a masked PSNR at its reference's floor reads "≥ floor"
+    floors = {"methods": _finite_or_none(gt_info.get("noise_floor_psnr")),
+              "ladder": _finite_or_none((ladder_gt or gt_info).get("noise_floor_psnr"))}
+    for group, rows in (("methods", entries), ("ladder", ladder_entries)):
+        for entry in rows:
+            entry["at_floor"] = metrics.at_floor(entry.get("psnr_masked"), floors[group])
+
     # charts and the equal-time table
     charts.plot_scene(out_dir / "charts" / scene.name, scene.name, entries, rungs)
-    equal = charts.equal_time_rows(entries, rungs)
+    equal = charts.equal_time_rows(entries, rungs, floor=floors["methods"])
     width, height = scene.camera.resolution
     return {"name": scene.name, "file": str(scene.path), "description": scene.description,
             "digest": scene_digest(scene), "resolution": [width, height], "ss": settings.ss,
             "glass": scene_has_glass(scene), "hdr": bool(reference is not None and metrics.is_hdr(reference)),
             "reference_max": float(np.max(reference)) if reference is not None else math.nan,
             "mask_pixels": int(mask.sum()) if mask is not None else 0,
-            "absdiff_scale": vmax, "groundtruth": gt_info, "ladder_groundtruth": ladder_gt,
+            "absdiff_scale": vmax, "groundtruth": gt_info, "ladder_groundtruth": ladder_gt, "floors": floors,
             "methods": entries, "ladder": ladder_entries,
             "failed": failures, "equal_time": equal, "toml": dump_scene(scene)}
+
+
+def _finite_or_none(value) -> float | None:
+    return float(value) if value is not None and math.isfinite(value) else None
 
 
 def _second_scores(result: engine.CaseResult | None) -> dict[str, float] | None:
@@ -322,7 +331,8 @@ def _csv(results: Sequence[dict]) -> str:
     buffer = io.StringIO()
     columns = ["scene", "method", "fresnel", "width", "height", "ss", "median_s", "cold_s", "frames",
                *_CSV_SCORES, "equal_time_path_psnr_masked", "equal_time_path_spp", "equal_time_bound",
-               "equal_psnr_path_seconds", "groundtruth_integrator"]
+               "equal_psnr_path_seconds", "equal_psnr_bound", "groundtruth_integrator", "reference_floor_psnr_masked",
+               "at_floor"]
     writer = csv.DictWriter(buffer, columns, lineterminator="\n")
     writer.writeheader()
     for r in results:
@@ -336,7 +346,10 @@ def _csv(results: Sequence[dict]) -> str:
                              "equal_time_path_spp": _csv_number(equal["path_spp"]),
                              "equal_time_bound": equal["bound"] or "",
                              "equal_psnr_path_seconds": _csv_number(equal["equal_psnr_seconds"]),
-                             "groundtruth_integrator": r["groundtruth"]["integrator"]})
+                             "equal_psnr_bound": equal["equal_psnr_bound"] or "",
+                             "groundtruth_integrator": r["groundtruth"]["integrator"],
+                             "reference_floor_psnr_masked": _csv_number(r["floors"]["methods"]),
+                             "at_floor": int(entry["at_floor"])})
     return buffer.getvalue()
 
 
@@ -349,6 +362,13 @@ def _csv_number(value) -> str:
 _f = pages.fixed
 _MARK = {True: "✔", False: "✘", None: "–"}     # holds, false, not measured
 _ms = pages.ms
+
+
+def _reference_text(info: dict) -> str:
+    """'deterministic ss 4', or 'path 2048 spp x 2 seeds'."""
+    if info["integrator"] == "path":
+        return f"path {info['spp']} spp x {len(info['seeds'])} seeds"
+    return f"{info['integrator']} ss {info['ss']}"
 
 
 def _summary_markdown(document: dict) -> str:
@@ -369,18 +389,23 @@ def _summary_markdown(document: dict) -> str:
         lines += [f"- {_MARK[c['holds']]} {c['claim']}: {c['measured']}" for c in document["checks"]]
         lines.append("")
     for r in document["scenes"]:
-        gt = r["groundtruth"]
+        gt, lg = r["groundtruth"], r.get("ladder_groundtruth") or r["groundtruth"]
         gt_time = "cached" if gt["cached"] else _ms(gt["seconds"])
+        floors = r["floors"]
         lines += [f"## {r['name']}", "",
-                  f"{r['resolution'][0]}x{r['resolution'][1]}, reference: {gt['integrator']} ss {gt['ss']} ({gt_time})"
-                  + (f"; the ladder against the pixel-integral reference, {r['ladder_groundtruth']['integrator']} "
-                     f"ss {r['ladder_groundtruth']['ss']}" if r.get("ladder_groundtruth") and
-                     r["ladder_groundtruth"].get("ss") != gt["ss"] else "")
+                  f"{r['resolution'][0]}x{r['resolution'][1]}, reference: {_reference_text(gt)} ({gt_time}), "
+                  f"floor {_f(floors['methods'])} dB ({gt.get('floor') or 'not measured'})"
+                  + (f"; the ladder against the pixel-integral reference, {lg['integrator']} ss {lg['ss']} stratified, "
+                     f"floor {_f(floors['ladder'])} dB ({lg.get('floor') or 'not measured'})"
+                     if lg.get("key") != gt.get("key") else "")
                   + (f"; HDR (max {r['reference_max']:.3g}): read relMSE" if r["hdr"] else ""), "",
+                  f"PSNR masked within {metrics.FLOOR_MARGIN_DB:g} dB of its reference's floor (or above): ≥ floor "
+                  "(the measured value in metrics.json).", "",
                   "| method | time | PSNR | PSNR masked | SSIM masked | FLIP masked | relMSE masked |",
                   "|---|---:|---:|---:|---:|---:|---:|"]
         for e in r["methods"] + r["ladder"]:
-            lines.append(f"| {e['label']} | {_ms(e['seconds'])} | {_f(e['psnr'])} | {_f(e['psnr_masked'])} "
+            masked = "≥ floor" if e.get("at_floor") else _f(e["psnr_masked"])
+            lines.append(f"| {e['label']} | {_ms(e['seconds'])} | {_f(e['psnr'])} | {masked} "
                          f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} | {_f(e['relmse_masked'], 4)} |")
         lines += ["", "Equal time:", "", charts.equal_time_markdown(r["equal_time"])]
     if document["sweeps"]:
@@ -407,6 +432,7 @@ def _html(document: dict) -> str:
              + (f", {len(document['sweeps'])} sweeps)" if document["sweeps"] else ")"))
     return pages.render_page(
         "report.html", title=title, script=pages.asset("report.js"), ssim_border=metrics.SSIM_BORDER,
+        floor_margin=f"{metrics.FLOOR_MARGIN_DB:g}",
         data=json.dumps(_json_safe(viewer_data)).replace("</", "<\\/"), executor_text=_executor_text(
             document["system"]["executor"]), metric_columns=(("psnr", 2), ("ssim", 4), ("flip", 4), ("relmse", 4)),
         **document)

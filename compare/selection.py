@@ -20,7 +20,7 @@ from . import engine, timing
 from .errors import InputError
 
 __all__ = ["FRESNEL_MODES", "ReportSettings", "FULL", "QUICK", "scene_files", "sweep_files", "load_scenes",
-           "scene_has_glass", "scene_materials", "has_rough_surfaces", "reference", "resized", "scene_variants"]
+           "scene_has_glass", "scene_materials", "has_rough_surfaces", "reference", "pixel_reference", "resized", "scene_variants"]
 
 FRESNEL_MODES = ("none", "schlick", "exact")
 
@@ -40,9 +40,10 @@ class ReportSettings:
     timing: str = "exclusive"                               # "exclusive" | "shared" (engine.TIMING_POLICIES)
     reference_spp: int = 4096                               # rough scenes: path-traced reference, spp per seed
     reference_seeds: tuple[int, ...] = (1000, 1001)         # its independent seeds (their spread: its error)
-    # the ladder's reference: the deterministic integrator on this finer grid, the pixel integral path
-    # tracing converges to (None: the methods' own ss x ss grid)
-    pixel_ss: int | None = None
+    # the ladder's reference, the pixel integral path tracing converges to: the deterministic integrator's
+    # stratified renders on this finer grid, one per jitter seed, their mean (None: the methods' own grid)
+    pixel_ss: int | None = 16
+    pixel_seeds: tuple[int, ...] = (0, 1)
 
     def chosen_methods(self) -> tuple[MethodSpec, ...]:
         """The methods the report measures: ``methods``, or every registered one at its defaults."""
@@ -58,12 +59,12 @@ class ReportSettings:
 
 
 # full: 192 px wide (the shipped scenes are 256^2): the 1024-spp rung at 256^2 takes 40-85 s a scene on
-# 2 cores, too slow for the 10-minute budget; ss 4 as the ground truth's default
+# 2 cores, too slow for the 10-minute budget; ss 4 as the ground truth's default. The ladder's reference,
+# stratified ss 16 x 2 seeds (at 192 px, floors 58-78 dB): flat_mirror gains 12.4 dB from 16 to 256 spp and
+# 6.0 from 256 to 1024 against it, against the fixed ss 4 grid 3.1 and 0.2; against a fixed ss 16 grid
+# 11.2 and 3.6 (fixed grids alias alike in every pixel)
 FULL = ReportSettings(width=192, ss=4)
-# quick: the ladder against ss 16 (at 96 px: flat_mirror gains 11.6 dB from 16 to 256 spp against it, 4.0 dB
-# against the ss 2 grid; sphere_distant 17.1 dB against -2.7 dB)
-QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, reference_spp=2048,
-                       pixel_ss=16)
+QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, reference_spp=2048)
 
 
 
@@ -132,15 +133,26 @@ def has_rough_surfaces(scene: Scene) -> bool:
 
 
 def reference(scene: Scene, settings: ReportSettings, *, ss: int | None = None,
-              geometry: str = "mesh") -> "engine.Reference":
+              geometry: str = "mesh", floor: bool = False) -> "engine.Reference":
     """The truth a scene's cases are scored against at ``settings``: the deterministic integrator on the
-    methods' sub-pixel grid (``ss``, default ``settings.ss``; ``geometry``), or for a scene it cannot
-    render (rough mirrors) the path tracer's mean over ``settings.reference_seeds`` at
-    ``settings.reference_spp``, with its own noise floor."""
+    methods' sub-pixel grid (``ss``, default ``settings.ss``; ``geometry``; ``floor``: with its distance
+    to itself at twice the grid as its own error), or for a scene it cannot render (rough mirrors) the
+    path tracer's mean over ``settings.reference_seeds`` at ``settings.reference_spp``, with its own
+    noise floor."""
     ss = settings.ss if ss is None else ss
     if has_rough_surfaces(scene):
         return engine.Reference(scene, ss, spp=settings.reference_spp, seeds=settings.reference_seeds)
-    return engine.Reference(scene, ss, geometry)
+    return engine.Reference(scene, ss, geometry, floor=floor)
+
+
+def pixel_reference(scene: Scene, settings: ReportSettings) -> "engine.Reference":
+    """The path-tracing ladder's truth, the pixel integral path tracing converges to: the mean of the
+    deterministic integrator's stratified renders at ``settings.pixel_ss`` with ``settings.pixel_seeds``
+    (their spread its own error); for a rough scene, its path-traced :func:`reference`, already one;
+    with no ``pixel_ss`` or fewer than two seeds, the grid-matched :func:`reference` with its floor."""
+    if has_rough_surfaces(scene) or not settings.pixel_ss or len(settings.pixel_seeds) < 2:
+        return reference(scene, settings, floor=True)
+    return engine.Reference(scene, settings.pixel_ss, jitter=tuple(settings.pixel_seeds))
 
 
 def resized(scene: Scene, width: int | None) -> Scene:

@@ -8,7 +8,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from compare import charts, timing
+from compare import charts, metrics, timing
 from compare.timing import Rung
 
 
@@ -70,6 +70,22 @@ def test04_equal_time_table():
     text = charts.equal_time_markdown(rows)
     assert text.count("\n") == 2 + len(rows)
     assert "faster than 1 spp" in text and "| per_pixel_eye | 40.0 ms | 35.00 |" in text
+
+
+def test04b_a_method_at_its_references_floor_gets_a_lower_bound():
+    # by hand: per_pixel_eye's 35 dB is within 3 dB of a 36 dB floor, so it is only known to be >= 33 dB,
+    # which path tracing reaches at 2^(13/3) spp = 0.2016 s: "≥ 201.6 ms"; the others are below the floor
+    rows = charts.equal_time_rows(_methods(), _ladder(), floor=36.0)
+    assert [r["at_floor"] for r in rows] == [False, True, False]
+    assert rows[1]["equal_psnr_bound"] == "at_least" and rows[1]["equal_psnr_seconds"] == pytest.approx(0.01 * 2 ** (13 / 3))
+    assert rows[2]["equal_psnr_seconds"] == pytest.approx(0.01 * 2 ** (5 / 3)) and rows[2]["equal_psnr_bound"] is None
+    assert "| per_pixel_eye | 40.0 ms | ≥ floor |" in charts.equal_time_markdown(rows) and "≥ 201.6 ms" in charts.equal_time_markdown(rows)
+    # a floor past the ladder's top: more than the ladder; no floor: the plain rows
+    exact = [{"label": "exact", "seconds": 0.04, "psnr_masked": 70.0, "flip_masked": 0.0}]
+    assert charts.equal_time_rows(exact, _ladder(), floor=54.0)[0]["equal_psnr_bound"] == "above"
+    assert charts.equal_time_rows(_methods(), _ladder(), floor=None) == charts.equal_time_rows(_methods(), _ladder())
+    assert metrics.at_floor(33.0, 36.0) and metrics.at_floor(50.0, 36.0) and not metrics.at_floor(32.99, 36.0)
+    assert not metrics.at_floor(50.0, None) and not metrics.at_floor(math.nan, 36.0) and not metrics.at_floor(50.0, math.inf)
 
 
 def test05_scene_and_summary_charts(tmp_path):

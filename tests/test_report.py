@@ -102,6 +102,7 @@ class FakeRenderers:
     bound methods), as engine.Renderers asks.
     """
     OFFSETS = {"constant_eye": 0.2, "per_pixel_eye": 0.02, "box_projected": 0.05}
+    FLOOR, LADDER_FLOOR = 32.0, 60.0
     FRESNEL = {"none": 0.1, "schlick": 0.01, "exact": 0.0}
 
     def __init__(self):
@@ -151,8 +152,14 @@ class FakeRenderers:
         scene = reference.scene
         (self.sweep_calls if self._is_sweep(scene) else self.calls)["reference"] += 1
         info = {"integrator": "synthetic", "ss": reference.ss, "geometry": reference.geometry, "cached": False,
-                "seconds": 0.5, "key": f"synthetic-{reference.key[0]}-{reference.ss}-{reference.geometry}",
-                "variant": "synthetic"}
+                "seconds": 0.5, "key": f"synthetic-{reference.key[0]}-{reference.ss}-{reference.geometry}"
+                                       f"-{reference.jitter}", "variant": "synthetic"}
+        # the references' own errors, as the real ones state them: the grid-matched one at FLOOR (per_pixel_eye
+        # at the floor, the others below it), the ladder's pixel-integral one at LADDER_FLOOR
+        if reference.jitter:
+            info.update(noise_floor_psnr=self.LADDER_FLOOR, floor="synthetic seeds", jitter=list(reference.jitter))
+        elif reference.floor:
+            info.update(noise_floor_psnr=self.FLOOR, floor="synthetic grid")
         return self._reference(scene), self._mask(scene), info
 
     def path(self, scene, spp, seed):
@@ -229,6 +236,12 @@ def test02_page_is_offline_and_complete(synthetic_report):
                for key in ("src", "flip", "absdiff", "figure") if item[key]]
     assert sources and all((index.parent / src).is_file() for src in sources)
     assert len(data["mirror_ball"]["items"]) == 1 + 3 + 3       # reference, 3 methods, 3 rungs
+    # a score at its reference's floor reads "≥ floor", its measured value in the cell's title; both floors named
+    mirror = text.split('id="scene-mirror_ball"')[1].split('id="scene-glass_ball"')[0]
+    cells = re.findall(r'<td class="floor" title="measured ([0-9.]+) dB; the reference\'s floor ([0-9.]+) dB">≥ floor</td>',
+                       html.unescape(mirror))
+    assert [floor for _, floor in cells] == ["32.00", "32.00"] and cells[0][0] == cells[1][0]     # metrics + equal time
+    assert "grid-matched reference (1×1 fixed grid)" in mirror and "16×16 stratified, 2 seeds' mean) 60.00 dB" in mirror
     assert len(data["glass_ball"]["items"]) == 1 + 9 + 3        # ... 3 methods x 3 Fresnel modes
     # the resolved scene, the versions and the convention are on the page
     # (unescaped: the page may write a quote as &quot; or &#34;)
@@ -262,9 +275,21 @@ def test03_metrics_json_and_csv(synthetic_report):
     # renders: 1 reference per scene, and the glass scene's two-transmission truth; 6 frames per method
     # (cold + 5 warm) and, on the glass scene, one more untimed frame per variant scored against the second
     # truth; each rung is its own timed case now, with its own untimed warm-up (was: one warm-up per ladder)
-    assert fake.calls == {"reference": 2 + 1, "render": 12 * 6 + 9, "path": 2 * 3 * 2}
+    # renders: per scene the grid-matched reference and the ladder's pixel-integral one, and the glass scene's
+    # two-transmission truth
+    assert fake.calls == {"reference": 2 * 2 + 1, "render": 12 * 6 + 9, "path": 2 * 3 * 2}
     assert all(m["two_transmissions"]["psnr_masked"] > 0 for m in glass["methods"])
     assert all(m["two_transmissions"] is None for m in mirror["methods"])
+    # both floors, and "at floor" exactly where a masked PSNR is within 3 dB of its reference's (or above)
+    assert mirror["floors"] == {"methods": FakeRenderers.FLOOR, "ladder": FakeRenderers.LADDER_FLOOR}
+    assert mirror["groundtruth"]["floor"] == "synthetic grid" and mirror["ladder_groundtruth"]["jitter"] == [0, 1]
+    for group, floor in (("methods", FakeRenderers.FLOOR), ("ladder", FakeRenderers.LADDER_FLOOR)):
+        for entry in mirror[group]:
+            assert entry["at_floor"] == (entry["psnr_masked"] >= floor - 3.0), entry
+    assert [m["at_floor"] for m in mirror["methods"]] == [False, True, False], psnr
+    assert [q["at_floor"] for q in mirror["equal_time"]] == [False, True, False]
+    assert [r["at_floor"] for r in rows[:3]] == ["0", "1", "0"]
+    assert float(rows[0]["reference_floor_psnr_masked"]) == FakeRenderers.FLOOR
 
 
 def test04_summary_markdown(synthetic_report):
@@ -273,6 +298,10 @@ def test04_summary_markdown(synthetic_report):
     assert "## mirror_ball" in text and "## glass_ball" in text
     assert "| per_pixel_eye |" in text and "| glass_ball" not in text
     assert "path tracing in that time" in text
+    # per_pixel_eye reads "≥ floor" in the method table and the equal-time table, the floors are named
+    mirror = text.split("## mirror_ball")[1].split("## glass_ball")[0]
+    assert len(re.findall(r"\| per_pixel_eye \|[^\n]*≥ floor", mirror)) == 2 and mirror.count("≥ floor |") == 2
+    assert "floor 32.00 dB (synthetic grid)" in text and "floor 60.00 dB (synthetic seeds)" in text
 
 
 def test05_bad_scene_fails_before_rendering(tmp_path):
