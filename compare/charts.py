@@ -188,7 +188,7 @@ def _seconds(value) -> str:
 
 def equal_time_markdown(rows: Sequence[dict]) -> str:
     """The equal-time table as GitHub Markdown (one line per method)."""
-    lines = ["| method | time | PSNR (masked) | FLIP (masked) | path tracing in that time: PSNR | FLIP | spp "
+    lines = ["| method | time | PSNR (masked, pixel integral) | FLIP (masked) | path tracing in that time: PSNR | FLIP | spp "
              "| path tracing time for that PSNR |",
              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for row in rows:

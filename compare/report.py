@@ -160,10 +160,18 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     for group, rows in (("methods", entries), ("ladder", ladder_entries)):
         for entry in rows:
             entry["at_floor"] = metrics.at_floor(entry.get("psnr_masked"), floors[group])
+    # the methods' images against the ladder's reference too: the equal-time table and the charts set
+    # both against the pixel integral, where a method's grid error counts as path tracing's noise does
+    pixel = _pixel_integral(results)
+    for entry, result in zip(entries, [r for r in method_results if r.ok]):
+        entry["pixel_integral"] = (_masked_scores(metrics.score(pixel[0], result.image, mask=pixel[1]))
+                                   if pixel else _masked_scores(entry))
+        entry["pixel_integral"]["at_floor"] = metrics.at_floor(entry["pixel_integral"]["psnr_masked"], floors["ladder"])
+    against_pixel = [dict(e, **e["pixel_integral"]) for e in entries]
 
     # charts and the equal-time table
-    charts.plot_scene(out_dir / "charts" / scene.name, scene.name, entries, rungs)
-    equal = charts.equal_time_rows(entries, rungs, floor=floors["methods"])
+    charts.plot_scene(out_dir / "charts" / scene.name, scene.name, against_pixel, rungs)
+    equal = charts.equal_time_rows(against_pixel, rungs, floor=floors["ladder"])
     width, height = scene.camera.resolution
     return {"name": scene.name, "file": str(scene.path), "description": scene.description,
             "digest": scene_digest(scene), "resolution": [width, height], "ss": settings.ss,
@@ -173,6 +181,19 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
             "absdiff_scale": vmax, "groundtruth": gt_info, "ladder_groundtruth": ladder_gt, "floors": floors,
             "methods": entries, "ladder": ladder_entries,
             "failed": failures, "equal_time": equal, "toml": dump_scene(scene)}
+
+
+def _pixel_integral(results: Sequence[engine.CaseResult]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The ladder's reference image and mask where it is not the methods' own (None: it is, or no rung)."""
+    methods = next((r for r in results if r.case.kind == "method"), None)
+    path = next((r for r in results if r.case.kind == "path" and r.reference_image is not None), None)
+    if path is None or methods is None or path.case.reference.key == methods.case.reference.key:
+        return None
+    return path.reference_image, path.mask
+
+
+def _masked_scores(scores: dict) -> dict[str, float]:
+    return {f"{name}_masked": scores[f"{name}_masked"] for name in metrics.METRIC_NAMES}
 
 
 def _finite_or_none(value) -> float | None:
@@ -228,7 +249,8 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
         by_scene.setdefault(result.case.tag[1], []).append(result)
     scene_entries = [_present_scene(scene, by_scene.get(scene.name, []), out_dir, settings) for scene in scenes]
     charts.plot_summary(out_dir / "charts" / "summary",
-                        {r["name"]: (r["methods"], _rungs(r)) for r in scene_entries})
+                        {r["name"]: ([dict(e, **e["pixel_integral"]) for e in r["methods"]], _rungs(r))
+                         for r in scene_entries})
     document = {"schema": REPORT_SCHEMA, "generated": started.isoformat(timespec="seconds"),
                 "seconds": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
                 "settings": settings.to_dict(), "scored_images": metrics.SCORED_IMAGES,
@@ -332,7 +354,7 @@ def _csv(results: Sequence[dict]) -> str:
     columns = ["scene", "method", "fresnel", "width", "height", "ss", "median_s", "cold_s", "frames",
                *_CSV_SCORES, "equal_time_path_psnr_masked", "equal_time_path_spp", "equal_time_bound",
                "equal_psnr_path_seconds", "equal_psnr_bound", "groundtruth_integrator", "reference_floor_psnr_masked",
-               "at_floor"]
+               "at_floor", "pixel_integral_psnr_masked", "pixel_integral_floor_psnr_masked", "pixel_integral_at_floor"]
     writer = csv.DictWriter(buffer, columns, lineterminator="\n")
     writer.writeheader()
     for r in results:
@@ -349,7 +371,10 @@ def _csv(results: Sequence[dict]) -> str:
                              "equal_psnr_bound": equal["equal_psnr_bound"] or "",
                              "groundtruth_integrator": r["groundtruth"]["integrator"],
                              "reference_floor_psnr_masked": _csv_number(r["floors"]["methods"]),
-                             "at_floor": int(entry["at_floor"])})
+                             "at_floor": int(entry["at_floor"]),
+                             "pixel_integral_psnr_masked": _csv_number(entry["pixel_integral"]["psnr_masked"]),
+                             "pixel_integral_floor_psnr_masked": _csv_number(r["floors"]["ladder"]),
+                             "pixel_integral_at_floor": int(entry["pixel_integral"]["at_floor"])})
     return buffer.getvalue()
 
 
@@ -407,7 +432,8 @@ def _summary_markdown(document: dict) -> str:
             masked = "≥ floor" if e.get("at_floor") else _f(e["psnr_masked"])
             lines.append(f"| {e['label']} | {_ms(e['seconds'])} | {_f(e['psnr'])} | {masked} "
                          f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} | {_f(e['relmse_masked'], 4)} |")
-        lines += ["", "Equal time:", "", charts.equal_time_markdown(r["equal_time"])]
+        lines += ["", "Equal time (every image against the ladder's pixel-integral reference):", "",
+                  charts.equal_time_markdown(r["equal_time"])]
     if document["sweeps"]:
         quick = " (quick runs: few points, small images)" if any(s["quick"] for s in document["sweeps"]) else ""
         lines += ["", "## Stability sweeps", "",

@@ -46,3 +46,11 @@ def chromium() -> str:
     if found is None:
         missing("headless Chromium", "./run test installs it (Debian/Ubuntu: apt-get install -y chromium)")
     return found
+
+
+@pytest.fixture(scope="session")
+def groundtruth_cache(tmp_path_factory) -> Path:
+    """One ground-truth cache for the tests that render real references but do not test the cache:
+    entries are keyed by content (scene, settings, code, versions), so sharing them changes no result,
+    only how often the same reference is rendered."""
+    return tmp_path_factory.mktemp("groundtruth-cache")

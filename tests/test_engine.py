@@ -102,12 +102,12 @@ def test03_timed_cases_report_warm_frames_and_setup():
 # ---------------------------------------------------------------------------- Dask
 
 @pytest.mark.slow
-def test04_report_quick_workers_2_equals_serial(tmp_path):
+def test04_report_quick_workers_2_equals_serial(tmp_path, groundtruth_cache):
     """``report --quick --workers 2`` gives the serial run's scores, score for score (both renderers are
     deterministic), and says how its timings were taken."""
     args = ["report", "--quick", SCENES / "flat_mirror.toml", SCENES / "glass_sphere.toml",
             "--sweeps", SCENES / "sweeps" / "ior.toml"]
-    env = {"ENVMAP_CACHE": str(tmp_path / "cache")}
+    env = {"ENVMAP_CACHE": str(groundtruth_cache)}
     rc, _, err = _cli(*args, "--out", tmp_path / "serial", env=env)
     assert rc == 0, err
     rc, _, err = _cli(*args, "--out", tmp_path / "dask", "--workers", "2", env=env)
@@ -121,7 +121,7 @@ def test04_report_quick_workers_2_equals_serial(tmp_path):
 
 
 @pytest.mark.slow
-def test05_report_against_an_existing_scheduler(tmp_path):
+def test05_report_against_an_existing_scheduler(tmp_path, groundtruth_cache):
     """``--scheduler tcp://...`` against ``dask scheduler`` + two ``dask worker`` processes on loopback."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     file = tmp_path / "scheduler.json"
@@ -141,7 +141,7 @@ def test05_report_against_an_existing_scheduler(tmp_path):
                                            "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"],
                                           cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         scenes = [SCENES / "room_offset.toml"]
-        cache = {"ENVMAP_CACHE": str(tmp_path / "cache")}
+        cache = {"ENVMAP_CACHE": str(groundtruth_cache)}
         rc, _, err = _cli("report", "--quick", *scenes, "--out", tmp_path / "remote", "--scheduler", address,
                           env=cache)
         assert rc == 0, err
@@ -158,11 +158,11 @@ def test05_report_against_an_existing_scheduler(tmp_path):
 
 
 @pytest.mark.slow
-def test06_a_worker_killed_mid_case_is_replaced_and_the_report_completes(tmp_path):
+def test06_a_worker_killed_mid_case_is_replaced_and_the_report_completes(tmp_path, groundtruth_cache):
     """plugin_flaky kills its worker process the first time it runs: the case is rescheduled on a new
     worker and scores like per_pixel_eye; plugin_broken kills every worker it runs on: it is reported
     as failed (exit 1) and the rest of the report is written."""
-    env = {"ENVMAP_CACHE": str(tmp_path / "cache"), "ENVMAP_TEST_MARKERS": str(tmp_path)}
+    env = {"ENVMAP_CACHE": str(groundtruth_cache), "ENVMAP_TEST_MARKERS": str(tmp_path)}
     rc, out, err = _cli("report", "--quick", SCENES / "flat_mirror.toml", "--no-sweeps", "--workers", "2",
                         "--method", "per_pixel_eye", "--method", f"{PLUGIN}:FLAKY", "--method", f"{PLUGIN}:BROKEN",
                         "--out", tmp_path / "out", env=env)
@@ -196,10 +196,10 @@ def _square_or_fail(k):
 # ---------------------------------------------------------------------------- methods from outside
 
 @pytest.mark.slow
-def test08_a_test_module_method_is_measured_by_report_sweep_and_check(tmp_path):
+def test08_a_test_module_method_is_measured_by_report_sweep_and_check(tmp_path, groundtruth_cache):
     """``--method tests.method_plugin:COPY`` (per_pixel_eye under another name): report, sweep and check
     measure it, and its scores equal per_pixel_eye's exactly."""
-    env = {"ENVMAP_CACHE": str(tmp_path / "cache")}
+    env = {"ENVMAP_CACHE": str(groundtruth_cache)}
     rc, _, err = _cli("report", "--quick", SCENES / "flat_mirror.toml", "--no-sweeps", "--method", "per_pixel_eye",
                       "--method", f"{PLUGIN}:COPY", "--out", tmp_path / "report", env=env)
     assert rc == 0, err
@@ -241,7 +241,7 @@ resolution = [32, 32]
 
 
 @pytest.mark.slow
-def test09_an_entry_point_method_appears_in_every_command(tmp_path):
+def test09_an_entry_point_method_appears_in_every_command(tmp_path, groundtruth_cache):
     """A small distribution declaring ``[project.entry-points."envmap_compare.methods"]``, pip-installed
     into a fresh virtual environment, shows in ``methods`` and is measured by ``report``."""
     dist = tmp_path / "dist"
@@ -260,7 +260,7 @@ def test09_an_entry_point_method_appears_in_every_command(tmp_path):
     installed = subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
                                 str(dist)], capture_output=True, text=True)
     assert installed.returncode == 0, installed.stdout + installed.stderr
-    env = {**os.environ, "PYTHONPATH": str(REPO), "ENVMAP_CACHE": str(tmp_path / "cache")}
+    env = {**os.environ, "PYTHONPATH": str(REPO), "ENVMAP_CACHE": str(groundtruth_cache)}
     listed = subprocess.run([str(python), "-m", "compare.cli", "methods", "--json"], cwd=REPO, env=env,
                             capture_output=True, text=True, check=True)
     names = {m["name"]: m for m in json.loads(listed.stdout)}

@@ -102,7 +102,7 @@ class FakeRenderers:
     bound methods), as engine.Renderers asks.
     """
     OFFSETS = {"constant_eye": 0.2, "per_pixel_eye": 0.02, "box_projected": 0.05}
-    FLOOR, LADDER_FLOOR = 32.0, 60.0
+    FLOOR, LADDER_FLOOR = 32.0, 37.0
     FRESNEL = {"none": 0.1, "schlick": 0.01, "exact": 0.0}
 
     def __init__(self):
@@ -240,8 +240,8 @@ def test02_page_is_offline_and_complete(synthetic_report):
     mirror = text.split('id="scene-mirror_ball"')[1].split('id="scene-glass_ball"')[0]
     cells = re.findall(r'<td class="floor" title="measured ([0-9.]+) dB; the reference\'s floor ([0-9.]+) dB">≥ floor</td>',
                        html.unescape(mirror))
-    assert [floor for _, floor in cells] == ["32.00", "32.00"] and cells[0][0] == cells[1][0]     # metrics + equal time
-    assert "grid-matched reference (1×1 fixed grid)" in mirror and "16×16 stratified, 2 seeds' mean) 60.00 dB" in mirror
+    assert [floor for _, floor in cells] == ["32.00", "37.00"] and cells[0][0] == cells[1][0]     # metrics + equal time
+    assert "grid-matched reference (1×1 fixed grid)" in mirror and "16×16 stratified, 2 seeds' mean) 37.00 dB" in mirror
     assert len(data["glass_ball"]["items"]) == 1 + 9 + 3        # ... 3 methods x 3 Fresnel modes
     # the resolved scene, the versions and the convention are on the page
     # (unescaped: the page may write a quote as &quot; or &#34;)
@@ -288,6 +288,9 @@ def test03_metrics_json_and_csv(synthetic_report):
             assert entry["at_floor"] == (entry["psnr_masked"] >= floor - 3.0), entry
     assert [m["at_floor"] for m in mirror["methods"]] == [False, True, False], psnr
     assert [q["at_floor"] for q in mirror["equal_time"]] == [False, True, False]
+    # the equal-time table scores the methods against the ladder's reference (the same picture here)
+    assert all(m["pixel_integral"]["psnr_masked"] == pytest.approx(m["psnr_masked"]) for m in mirror["methods"])
+    assert [q["psnr_masked"] for q in mirror["equal_time"]] == [m["pixel_integral"]["psnr_masked"] for m in mirror["methods"]]
     assert [r["at_floor"] for r in rows[:3]] == ["0", "1", "0"]
     assert float(rows[0]["reference_floor_psnr_masked"]) == FakeRenderers.FLOOR
 
@@ -301,7 +304,7 @@ def test04_summary_markdown(synthetic_report):
     # per_pixel_eye reads "≥ floor" in the method table and the equal-time table, the floors are named
     mirror = text.split("## mirror_ball")[1].split("## glass_ball")[0]
     assert len(re.findall(r"\| per_pixel_eye \|[^\n]*≥ floor", mirror)) == 2 and mirror.count("≥ floor |") == 2
-    assert "floor 32.00 dB (synthetic grid)" in text and "floor 60.00 dB (synthetic seeds)" in text
+    assert "floor 32.00 dB (synthetic grid)" in text and "floor 37.00 dB (synthetic seeds)" in text
 
 
 def test05_bad_scene_fails_before_rendering(tmp_path):

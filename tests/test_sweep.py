@@ -287,9 +287,10 @@ def test10_report_writes_curves_tables_json_and_page(tmp_path):
 # --------------------------------------------------------------------------- the command, for real
 
 @pytest.mark.slow
-def test11_every_shipped_sweep_runs_quick_from_the_cli_without_nan_or_inf(scenes_dir, tmp_path, monkeypatch, capsys):
+def test11_every_shipped_sweep_runs_quick_from_the_cli_without_nan_or_inf(scenes_dir, tmp_path, monkeypatch, capsys,
+                                                                         groundtruth_cache):
     from compare import cli, sweep as sweep_module
-    monkeypatch.setenv("ENVMAP_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("ENVMAP_CACHE", str(groundtruth_cache))
     results = []
     real = sweep_module.sweep_result            # the command runs every sweep's cases at once, then one result each
 
