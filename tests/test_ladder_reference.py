@@ -111,3 +111,20 @@ def test05_stratified_reference_converges_to_the_path_tracer_and_its_floor_is_it
     floors = [metrics.noise_floor_psnr(jittered, mask=mask), metrics.noise_floor_psnr(paths, mask=mask)]
     predicted = -10 * math.log10(sum(10 ** (-f / 10) for f in floors))
     assert stratified == pytest.approx(predicted, abs=1.5), (stratified, floors)
+
+
+@pytest.mark.slow
+def test06_every_shipped_ladder_keeps_rising_against_the_pixel_integral(tmp_path):
+    # the quick report's ladder seeds and pixel-integral reference, at 48 px: from 16 to 256 spp the
+    # path tracer's error falls 16-fold (12 dB); against the pixel integral every deterministic scene's
+    # ladder shows at least 8 dB of it (against the methods' fixed 2x2 grid flat_mirror showed 4.0 dB and
+    # sphere_distant lost 0.9 dB). Rough scenes (path-traced references, minutes) are left to the report.
+    settings = dataclasses.replace(selection.QUICK, width=48)
+    scenes = [s for s in selection.load_scenes(selection.scene_files(scenes_dir=SCENES), 48)
+              if not selection.has_rough_surfaces(s)]
+    assert len(scenes) >= 10
+    cases = [engine.path_case(f"{s.name}/{spp}", s, spp, settings.seed + k + 1, selection.pixel_reference(s, settings),
+                              timed=False) for s in scenes for k, spp in enumerate((16, 256))]
+    scores = {r.case.id: r.scores["psnr_masked"] for r in engine.run_cases(cases, cache_dir=tmp_path)}
+    gains = {s.name: scores[f"{s.name}/256"] - scores[f"{s.name}/16"] for s in scenes}
+    assert min(gains.values()) >= 8.0, gains
