@@ -9,7 +9,12 @@ installs. The calibration measures what of that can be measured on one machine:
 - the number of drjit LLVM worker threads (``THREAD_COUNTS``, set with ``drjit.set_thread_count``):
   every case is rendered at each, the cube-map method *and* its reference (the deterministic
   integrator, re-rendered outside the ground-truth cache for every count but the first), and scored;
-- repeat renders of a case (``METHOD_REPEATS``; the largest difference is recorded: 0.0).
+- repeat renders of a case (``METHOD_REPEATS``; the largest difference is recorded: 0.0);
+- for a scene whose reference is path-traced (rough mirrors), the reference's random stream: every such
+  case is also scored against the reference rendered with each seed set of ``REFERENCE_SEED_SETS``.
+  Another Mitsuba variant or sampler draws other random numbers, so its reference differs by the
+  reference's own noise (measured: rough_spheres' scores against the same spp on ``scalar_rgb``
+  moved by up to 0.79 dB PSNR and 0.006 FLIP, beyond the floors), which these seed sets sample.
 
 Not measured here, and so covered by the floors: the Mitsuba variant (the deterministic integrator
 needs a JIT variant, ``llvm_ad_rgb`` or ``cuda_ad_rgb``: ``scalar_rgb`` runs the path tracer only, which
@@ -44,13 +49,14 @@ import drjit as dr
 import numpy as np
 
 from envmap_core.methods import MethodSpec
+from envmap_core.scene import load_scene
 
 from . import selection
 from .check import _format_value, measure, measured_methods, report_settings, run_settings
 from .thresholds import (DECIMALS, DIRECTIONS, FAIL_FLOOR, FAIL_SIGMAS, METRICS, PSNR_CAP, WARN_FLOOR, WARN_SIGMAS,
                          CaseKey, Calibration, Entry, Limit, Settings, Thresholds, _family)
 
-__all__ = ["CALIBRATION_SHIFTS", "SUBPIXEL_SHIFTS", "THREAD_COUNTS", "METHOD_REPEATS", "limit_from_samples",
+__all__ = ["CALIBRATION_SHIFTS", "SUBPIXEL_SHIFTS", "THREAD_COUNTS", "METHOD_REPEATS", "REFERENCE_SEED_SETS", "limit_from_samples",
            "thresholds_from_samples", "calibrate", "format_calibration", "thread_count"]
 
 # views of the calibration: the check's only (x, y pixel turns of the camera; the first must be the check's)
@@ -59,6 +65,7 @@ CALIBRATION_SHIFTS = ((0.0, 0.0),)
 SUBPIXEL_SHIFTS = ((0.0, 0.0), (0.25, 0.0), (0.0, 0.25), (0.25, 0.25), (-0.125, 0.375), (0.375, -0.125))
 THREAD_COUNTS = (1, 2, 5)  # drjit LLVM worker threads each case is rendered at (reference and method)
 METHOD_REPEATS = 2         # renders per case during calibration (their difference is recorded)
+REFERENCE_SEED_SETS = ((2000, 2001), (3000, 3001), (4000, 4001))   # path-traced references: other random streams
 
 
 @contextlib.contextmanager
@@ -129,7 +136,8 @@ def limit_from_samples(metric: str, samples: Iterable[float], *, warn_sigmas: fl
 def thresholds_from_samples(samples: Mapping[CaseKey, Mapping[str, Iterable[float]]], settings: Settings, *,
                             shifts_px: Iterable[tuple[float, float]] = (), method_repeats: int = 0,
                             method_max_abs_diff: float = 0.0, metrics: Iterable[str] = METRICS,
-                            thread_counts: Iterable[int] = ()) -> Thresholds:
+                            thread_counts: Iterable[int] = (),
+                            reference_seeds: Iterable[Iterable[int]] = ()) -> Thresholds:
     """Thresholds for every case of ``samples`` (case -> metric -> calibration values).
 
     A metric that has no value for a case (NaN: masked SSIM of objects smaller than its 5-px border at
@@ -143,6 +151,7 @@ def thresholds_from_samples(samples: Mapping[CaseKey, Mapping[str, Iterable[floa
     calibration = Calibration(
         shifts_px=tuple((float(x), float(y)) for x, y in shifts_px), method_repeats=method_repeats,
         method_max_abs_diff=float(method_max_abs_diff), thread_counts=tuple(int(t) for t in thread_counts),
+        reference_seeds=tuple(tuple(int(seed) for seed in seeds) for seeds in reference_seeds),
         sigma_max={m: float(f"{max(v):.3g}") for m, v in sigmas.items() if v},
         sigma_median={m: float(f"{float(np.median(v)):.3g}") for m, v in sigmas.items() if v})
     return Thresholds(settings, entries, calibration)
@@ -152,15 +161,17 @@ def calibrate(*, quick: bool = True, scene_paths: Sequence[str | os.PathLike] | 
               scenes_dir: str | os.PathLike = "scenes", settings=None, use_cache: bool = True,
               shifts: Sequence[tuple[float, float]] = CALIBRATION_SHIFTS,
               thread_counts: Sequence[int] = THREAD_COUNTS, progress: bool | None = None,
-              executor=None, renderers=None, methods: Sequence[MethodSpec] | None = None) -> Thresholds:
+              executor=None, renderers=None, methods: Sequence[MethodSpec] | None = None,
+              reference_seeds: Sequence[Sequence[int]] = REFERENCE_SEED_SETS) -> Thresholds:
     """Measure every case at each of ``thread_counts`` (and each view of ``shifts``); levels from the spread.
 
     The first thread count's pass reads the references through the ground-truth cache (and runs on
     ``executor``); every other pass runs in this process with drjit set to that many threads and
     renders its references afresh. The first view's renders of the first pass are repeated
     ``METHOD_REPEATS`` times and the largest difference recorded (0 for the deterministic renderer).
-    The levels are :func:`limit_from_samples` of all the scores of a case. Other parameters as
-    :func:`run_check`.
+    Then the scenes with a path-traced reference are measured once more per seed set of
+    ``reference_seeds`` (through the cache, on ``executor``). The levels are :func:`limit_from_samples`
+    of all the scores of a case. Other parameters as :func:`run_check`.
     """
     shifts = tuple((float(x), float(y)) for x, y in shifts)
     if not shifts or shifts[0] != (0.0, 0.0):
@@ -170,20 +181,31 @@ def calibrate(*, quick: bool = True, scene_paths: Sequence[str | os.PathLike] | 
     run = run_settings(quick, settings=settings)
     paths = selection.scene_files(scene_paths or (), scenes_dir=scenes_dir)
     chosen = tuple(methods) if methods is not None else measured_methods(None)
+    base = settings or report_settings(quick)
     samples: dict = {}
     max_abs_diff, variant = 0.0, ""
-    for k, threads in enumerate(thread_counts):
-        with thread_count(int(threads)):
-            measured = measure(paths, settings or report_settings(quick), chosen, shifts=shifts,
-                               repeats=METHOD_REPEATS if k == 0 else 1, use_cache=use_cache and k == 0,
-                               progress=progress, executor=executor if k == 0 else None, renderers=renderers)
-        max_abs_diff, variant = max(max_abs_diff, measured.max_abs_diff), variant or measured.variant
+
+    def add(measured):
         for key, metric_samples in measured.samples.items():
             for metric, values in metric_samples.items():
                 samples.setdefault(key, {}).setdefault(metric, []).extend(values)
+
+    for k, threads in enumerate(thread_counts):
+        with thread_count(int(threads)):
+            measured = measure(paths, base, chosen, shifts=shifts,
+                               repeats=METHOD_REPEATS if k == 0 else 1, use_cache=use_cache and k == 0,
+                               progress=progress, executor=executor if k == 0 else None, renderers=renderers)
+        max_abs_diff, variant = max(max_abs_diff, measured.max_abs_diff), variant or measured.variant
+        add(measured)
+    rough = [p for p in paths if selection.has_rough_surfaces(load_scene(p))]
+    seed_sets = tuple(tuple(int(seed) for seed in seeds) for seeds in reference_seeds) if rough else ()
+    for seeds in seed_sets:
+        add(measure(rough, dataclasses.replace(base, reference_seeds=seeds), chosen, shifts=shifts[:1], repeats=1,
+                    use_cache=use_cache, progress=progress, executor=executor, renderers=renderers))
     return thresholds_from_samples(samples, dataclasses.replace(run, variant=variant),
                                    shifts_px=shifts, method_repeats=METHOD_REPEATS,
-                                   method_max_abs_diff=max_abs_diff, thread_counts=thread_counts)
+                                   method_max_abs_diff=max_abs_diff, thread_counts=thread_counts,
+                                   reference_seeds=seed_sets)
 
 
 def format_calibration(thresholds: Thresholds) -> str:

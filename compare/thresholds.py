@@ -151,6 +151,9 @@ class Calibration:
     method_repeats: int = 0                  # renders per case
     method_max_abs_diff: float = 0.0         # largest |difference| between repeat renders of a case
     thread_counts: tuple[int, ...] = ()      # drjit LLVM thread counts every case was rendered at
+    # path-traced references (rough scenes): the seed sets each such case was also scored against, the
+    # random streams another variant or sampler would draw
+    reference_seeds: tuple[tuple[int, ...], ...] = ()
     warn_sigmas: float = WARN_SIGMAS
     fail_sigmas: float = FAIL_SIGMAS
     warn_floor: Mapping[str, float] = field(default_factory=lambda: dict(WARN_FLOOR))
@@ -305,6 +308,10 @@ def _parse_calibration(table: dict, where: KeyPath) -> Calibration:
             if not isinstance(value, list):
                 at.fail(f"expected a list of thread counts, got {_show(value)}")
             values[name] = tuple(_integer(v, at / i, minimum=1) for i, v in enumerate(value))
+        elif name == "reference_seeds":
+            if not isinstance(value, list) or not all(isinstance(v, list) and v for v in value):
+                at.fail(f"expected a list of seed lists, got {_show(value)}")
+            values[name] = tuple(tuple(_integer(seed, at / i, minimum=0) for seed in v) for i, v in enumerate(value))
         elif name in ("method_max_abs_diff", "warn_sigmas", "fail_sigmas"):
             values[name] = _number(value, at, minimum=0.0)
         else:
@@ -395,6 +402,9 @@ def dump_thresholds(thresholds: Thresholds, *, header: str | None = None) -> str
     if c.thread_counts:
         calibration.add("thread_counts", _item(list(c.thread_counts),
                                                "drjit LLVM threads each case (method and reference) was rendered at"))
+    if c.reference_seeds:
+        calibration.add("reference_seeds", _item([list(seeds) for seeds in c.reference_seeds],
+                                                 "path-traced references: the seed sets each such case was scored against"))
     calibration.add("warn_sigmas", float(c.warn_sigmas))
     calibration.add("fail_sigmas", float(c.fail_sigmas))
     floor = _inline({k: float(v) for k, v in c.warn_floor.items()})

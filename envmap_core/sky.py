@@ -24,10 +24,20 @@ __all__ = ["bake_sky"]
 @functools.lru_cache(maxsize=8)
 def bake_sky(sky: Sky, samples: int = 4) -> np.ndarray:
     """float32 [H, W, 3] linear equirect (Mitsuba lat-long, row 0 = zenith) of the sky."""
+    import mitsuba as mi
+    current = mi.variant()
+    if not current:
+        mi.set_variant("llvm_ad_rgb", "cuda_ad_rgb")
+    elif current.startswith("scalar"):
+        # the bake is vectorised: under a JIT variant, the caller's scalar one restored after it
+        with mi.util.scoped_set_variant("llvm_ad_rgb", "cuda_ad_rgb"):
+            return _bake(sky, samples)
+    return _bake(sky, samples)
+
+
+def _bake(sky: Sky, samples: int) -> np.ndarray:
     import drjit as dr
     import mitsuba as mi
-    if not mi.variant():
-        mi.set_variant("llvm_ad_rgb", "scalar_rgb")
     width, height = sky.resolution
     sun_world = np.asarray(sky.sun_direction, float) / np.linalg.norm(sky.sun_direction)
 

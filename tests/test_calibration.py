@@ -1,11 +1,15 @@
 """The calibration's variation: drjit thread counts recorded in the baseline; the file's key validated."""
 
+import dataclasses
+
 import drjit as dr
+import numpy as np
 import pytest
 
-from compare import calibration
+from compare import calibration, engine, selection
 from compare.errors import InputError
 from compare.thresholds import CaseKey, Settings, load_thresholds, write_thresholds
+from envmap_core import methods as registry
 
 SETTINGS = Settings(width=32, ss=1, integrator="deterministic", groundtruth_ss=1, quick=True,
                     variant="llvm_ad_rgb", versions={"mitsuba": "3.9.1"})
@@ -46,3 +50,60 @@ def test03_thread_count_is_restored():
 def test04_calibrate_rejects_bad_thread_counts():
     with pytest.raises(ValueError, match="thread counts must be >= 1"):
         calibration.calibrate(thread_counts=(0,), scene_paths=())
+
+
+def test05_reference_seed_sets_round_trip_and_are_validated(tmp_path):
+    path = tmp_path / "thresholds.toml"
+    baseline = calibration.thresholds_from_samples(
+        {KEY: {"psnr_masked": [30.0, 30.5], "ssim_masked": [0.9, 0.9], "flip_masked": [0.1, 0.1]}}, SETTINGS,
+        thread_counts=(1,), reference_seeds=((2000, 2001), (3000, 3001)))
+    write_thresholds(baseline, path)
+    assert load_thresholds(path).calibration.reference_seeds == ((2000, 2001), (3000, 3001))
+    path.write_text(path.read_text().replace("reference_seeds = [[2000, 2001], [3000, 3001]]",
+                                             "reference_seeds = [[2000, -1]]"))
+    with pytest.raises(InputError, match=r"^thresholds.toml: calibration.reference_seeds\[0\]"):
+        load_thresholds(path)
+
+
+ROUGH = """schema = 1
+[camera]
+resolution = [16, 16]
+[environment]
+kind = "distant"
+procedural = "grid"
+face_size = 16
+[[objects]]
+name = "ball"
+shape = "sphere"
+tessellation = 12
+material = { type = "mirror", roughness = 0.3 }
+"""
+
+
+def test06_a_path_traced_reference_is_scored_against_every_seed_set(tmp_path, monkeypatch):
+    # independent: the same case scored by hand through the engine against each seed set's reference;
+    # the baseline's mean is the mean of those scores, its margin at least their spread
+    monkeypatch.setenv("ENVMAP_CACHE", str(tmp_path / "cache"))
+    scene_path = tmp_path / "rough.toml"
+    scene_path.write_text(ROUGH)
+    method = registry.spec("per_pixel_eye")
+    settings = dataclasses.replace(selection.QUICK, width=16, ss=1, reference_spp=16, methods=(method,))
+    seed_sets = ((7, 8), (9, 10))
+    baseline = calibration.calibrate(settings=settings, scene_paths=[scene_path], thread_counts=(1,),
+                                     reference_seeds=seed_sets, methods=(method,), progress=False)
+    assert baseline.calibration.reference_seeds == seed_sets
+    scene = selection.load_scenes([scene_path], 16)[0]
+    scores = []
+    for seeds in (settings.reference_seeds, *seed_sets):
+        reference = selection.reference(scene, dataclasses.replace(settings, reference_seeds=seeds))
+        result = engine.run_cases([engine.method_case("c", scene, method, reference, ss=1)], cache_dir=tmp_path / "cache")
+        scores.append(result[0].scores["psnr_masked"])
+    assert len(set(scores)) == 3                                   # other random streams, other scores
+    limit = baseline.entries[0].limits["psnr_masked"]
+    assert limit.mean == pytest.approx(np.mean(scores), abs=1e-4)
+    assert limit.mean - limit.fail >= max(abs(s - np.mean(scores)) for s in scores) - 1e-6
+    # a scene whose reference is deterministic gets no seed passes
+    plain = tmp_path / "plain.toml"
+    plain.write_text(ROUGH.replace(", roughness = 0.3", ""))
+    assert calibration.calibrate(settings=settings, scene_paths=[plain], thread_counts=(1,), reference_seeds=seed_sets,
+                                 methods=(method,), progress=False).calibration.reference_seeds == ()

@@ -1,5 +1,9 @@
 """Environment sources: every kind of image source gives the same cube map for the same content."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -7,6 +11,8 @@ from envmap_core.cubemap import FACE_NAMES, CubeMap, procedural_gradient, write_
 from envmap_core.environment import environment_cubemap, environment_equirect
 from envmap_core.image_io import write_image
 from envmap_core.scene import parse_scene
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def scene_with(tmp_path, **environment):
@@ -68,3 +74,18 @@ def test05_sky_is_baked_from_mitsuba_sunsky(tmp_path):
     # 45 deg up: row v (H - 1) = 31 / 4; towards -Z: u = 0, column 0 or, wrapped, 63
     assert abs(sun_row - 31 / 4) <= 1
     assert sun_col <= 1 or sun_col >= 62
+
+
+def test06_sky_bakes_under_any_mitsuba_variant_and_leaves_it_set():
+    # the bake is vectorised: a process on scalar_rgb (Mitsuba's path tracer on one variant, then the
+    # cube-map renderer) bakes under a JIT variant and keeps its own; each case in a fresh process,
+    # since the variant is process-wide
+    code = ("import mitsuba as mi\nfrom envmap_core.scene import Sky\nfrom envmap_core.sky import bake_sky\n"
+            "{pre}\nimage = bake_sky(Sky(resolution=(32, 16)))\nprint(mi.variant(), image.shape, round(float(image.sum()), 3))")
+    lines = []
+    for pre in ("", "mi.set_variant('scalar_rgb')", "mi.set_variant('llvm_ad_rgb')"):
+        done = subprocess.run([sys.executable, "-c", code.format(pre=pre)], capture_output=True, text=True, cwd=REPO)
+        assert done.returncode == 0, done.stderr
+        lines.append(done.stdout.split())
+    assert [line[0] for line in lines] == ["llvm_ad_rgb", "scalar_rgb", "llvm_ad_rgb"]
+    assert len({line[-1] for line in lines}) == 1                   # the same image under each
