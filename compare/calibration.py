@@ -19,8 +19,8 @@ installs. The calibration measures what of that can be measured on one machine:
 Not measured here, and so covered by the floors: the Mitsuba variant (the deterministic integrator
 needs a JIT variant, ``llvm_ad_rgb`` or ``cuda_ad_rgb``: ``scalar_rgb`` runs the path tracer only, which
 the check does not use), other CPUs (vector width, LLVM version) and other versions of the
-dependencies (the file records the versions; another version is a note). The lowest allowed versions
-against the newest moved no value by more than 4e-4 (``reports/README.md``). From the samples of a
+dependencies (the file records the versions; another version is a note). The oldest allowed minor
+versions against the newest moved no value by more than 4e-4 (``reports/README.md``). From the samples of a
 case (mean ``m``, sample standard deviation ``s``, largest deviation from the mean ``d``)::
 
     warn margin = max(WARN_SIGMAS * s, d, WARN_FLOOR)        # 2 sigma, at least 0.5 dB / 0.005

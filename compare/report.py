@@ -117,6 +117,12 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     mask = next((r.mask for r in results if r.mask is not None), None)
     if reference is not None:
         _write_png(folder / "reference.png", reference)
+    # the references' own errors: a masked PSNR at its reference's floor reads "≥ floor"
+    floors = {"methods": _finite_or_none(gt_info.get("noise_floor_psnr")),
+              "ladder": _finite_or_none((ladder_gt or gt_info).get("noise_floor_psnr"))}
+    # the methods' images against the ladder's reference too: the equal-time table and the charts set
+    # both against the pixel integral, where a method's grid error counts as path tracing's noise does
+    pixel = _pixel_integral(results)
     entries, ladder_entries, rungs, diffs, failures = [], [], [], {}, []
     for result in results:
         case = result.case
@@ -132,14 +138,20 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
         own = result.reference_image if result.reference_image is not None else reference   # the ladder's own
         diffs[slug] = (result.flip, errormaps.abs_difference(own, result.image))
         if case.kind == "method":
+            scores = metrics.score(pixel[0], result.image, mask=pixel[1]) if pixel else result.scores
+            against = _masked_scores(scores)
+            against["at_floor"] = metrics.at_floor(against["psnr_masked"], floors["ladder"])
             entries.append({"method": method.name, "params": dict(method.params), "fresnel": fresnel,
                             "label": label, "slug": slug, "seconds": result.seconds, "timing": result.timing,
-                            **result.scores, TWO_TRANSMISSIONS: _second_scores(second.get((method, fresnel)))})
+                            **result.scores, TWO_TRANSMISSIONS: _second_scores(second.get((method, fresnel))),
+                            "at_floor": metrics.at_floor(result.scores.get("psnr_masked"), floors["methods"]),
+                            "pixel_integral": against})
         else:
             rung = timing.Rung(case.spp, result.seconds, dict(result.scores))
             rungs.append(rung)
             ladder_entries.append({"label": label, "slug": slug, "exclusive": result.timing.get("exclusive"),
-                                   **rung.to_dict()})
+                                   **rung.to_dict(),
+                                   "at_floor": metrics.at_floor(result.scores.get("psnr_masked"), floors["ladder"])})
 
     # error maps: FLIP on its fixed 0..1 scale, |difference| on one scale per scene
     vmax = _absdiff_scale([d for _, d in diffs.values()])
@@ -154,24 +166,9 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     if mask is not None:
         _write_png(folder / "mask.png", np.repeat(mask[..., None], 3, -1).astype(np.float32))
 
-    # the references' own errors: a masked PSNR at its reference's floor reads "≥ floor"
-    floors = {"methods": _finite_or_none(gt_info.get("noise_floor_psnr")),
-              "ladder": _finite_or_none((ladder_gt or gt_info).get("noise_floor_psnr"))}
-    for group, rows in (("methods", entries), ("ladder", ladder_entries)):
-        for entry in rows:
-            entry["at_floor"] = metrics.at_floor(entry.get("psnr_masked"), floors[group])
-    # the methods' images against the ladder's reference too: the equal-time table and the charts set
-    # both against the pixel integral, where a method's grid error counts as path tracing's noise does
-    pixel = _pixel_integral(results)
-    for entry, result in zip(entries, [r for r in method_results if r.ok]):
-        entry["pixel_integral"] = (_masked_scores(metrics.score(pixel[0], result.image, mask=pixel[1]))
-                                   if pixel else _masked_scores(entry))
-        entry["pixel_integral"]["at_floor"] = metrics.at_floor(entry["pixel_integral"]["psnr_masked"], floors["ladder"])
-    against_pixel = [dict(e, **e["pixel_integral"]) for e in entries]
-
-    # charts and the equal-time table
-    charts.plot_scene(out_dir / "charts" / scene.name, scene.name, against_pixel, rungs)
-    equal = charts.equal_time_rows(against_pixel, rungs, floor=floors["ladder"])
+    # charts and the equal-time table, against the pixel integral
+    charts.plot_scene(out_dir / "charts" / scene.name, scene.name, _against_pixel(entries), rungs)
+    equal = charts.equal_time_rows(_against_pixel(entries), rungs, floor=floors["ladder"])
     width, height = scene.camera.resolution
     return {"name": scene.name, "file": str(scene.path), "description": scene.description,
             "digest": scene_digest(scene), "resolution": [width, height], "ss": settings.ss,
@@ -194,6 +191,11 @@ def _pixel_integral(results: Sequence[engine.CaseResult]) -> tuple[np.ndarray, n
 
 def _masked_scores(scores: dict) -> dict[str, float]:
     return {f"{name}_masked": scores[f"{name}_masked"] for name in metrics.METRIC_NAMES}
+
+
+def _against_pixel(entries: Sequence[dict]) -> list[dict]:
+    """The method entries with their masked scores against the pixel integral (charts, equal time)."""
+    return [dict(e, **e["pixel_integral"]) for e in entries]
 
 
 def _finite_or_none(value) -> float | None:
@@ -249,8 +251,7 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
         by_scene.setdefault(result.case.tag[1], []).append(result)
     scene_entries = [_present_scene(scene, by_scene.get(scene.name, []), out_dir, settings) for scene in scenes]
     charts.plot_summary(out_dir / "charts" / "summary",
-                        {r["name"]: ([dict(e, **e["pixel_integral"]) for e in r["methods"]], _rungs(r))
-                         for r in scene_entries})
+                        {r["name"]: (_against_pixel(r["methods"]), _rungs(r)) for r in scene_entries})
     document = {"schema": REPORT_SCHEMA, "generated": started.isoformat(timespec="seconds"),
                 "seconds": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
                 "settings": settings.to_dict(), "scored_images": metrics.SCORED_IMAGES,
