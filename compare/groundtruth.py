@@ -74,7 +74,8 @@ reference's own noise.
 
 Both model no more than the scene needs: the emitters are the environment, the textured and
 ambient objects and the directional lights (only present when a diffuse material uses them),
-and ``max_depth`` defaults to :func:`default_max_depth`, from the scene's specular chains.
+and ``max_depth`` defaults to :func:`default_max_depth`: the scene's ``[groundtruth] max_depth``
+when it declares a restricted path set, else from its specular chains.
 
 Notes
 -----
@@ -117,12 +118,15 @@ _SAMPLES_PER_PASS = 1 << 22
 
 
 def default_max_depth(scene: Scene) -> int:
-    """Mitsuba ``max_depth`` (segments) for the scene's materials.
+    """Mitsuba ``max_depth`` (segments) of the scene's truth.
 
-    1 (visible emitters) + the specular bounces the materials can chain (:data:`MIRROR_BOUNCES`
+    The scene's ``[groundtruth] max_depth`` when it declares one (a restricted path set); else, from
+    its materials, 1 (visible emitters) + the specular bounces they can chain (:data:`MIRROR_BOUNCES`
     with mirrors or reflective mixes, :data:`GLASS_BOUNCES` with glass or refractive mixes, 0
     otherwise) + 1 for the light sample on diffuse surfaces.
     """
+    if scene.groundtruth.max_depth is not None:
+        return scene.groundtruth.max_depth
     materials = [obj.material for obj in scene.objects]
     glass = any(isinstance(m, Glass) or (isinstance(m, Mix) and m.refraction > 0) for m in materials)
     mirror = any(isinstance(m, Mirror) or (isinstance(m, Mix) and m.reflection > 0) for m in materials)

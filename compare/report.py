@@ -176,6 +176,7 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
             "reference_max": float(np.max(reference)) if reference is not None else math.nan,
             "mask_pixels": int(mask.sum()) if mask is not None else 0,
             "absdiff_scale": vmax, "groundtruth": gt_info, "ladder_groundtruth": ladder_gt, "floors": floors,
+            "truth_max_depth": scene.groundtruth.max_depth,
             "methods": entries, "ladder": ladder_entries,
             "failed": failures, "equal_time": equal, "toml": dump_scene(scene)}
 

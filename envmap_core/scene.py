@@ -50,7 +50,7 @@ from .resources import teapot_path
 
 __all__ = [
     "SCHEMA", "SceneError", "Camera", "Sky", "Environment", "Mirror", "Glass", "Texture", "Diffuse",
-    "Mix", "Material", "Object", "DirectionalLight", "Scene", "load_scene", "parse_scene",
+    "Mix", "Material", "Object", "DirectionalLight", "GroundTruth", "MAX_DEPTH", "Scene", "load_scene", "parse_scene",
     "Expect", "EXPECT_METRICS", "scene_to_dict", "dump_scene", "read_toml", "KeyPath", "KeyPathError", "with_overrides", "scene_digest", "resolve_path",
     "ENVIRONMENT_KINDS", "SHAPES", "DEFAULT_TESSELLATION", "PROCEDURAL_SOURCES", "MIX_SOURCES",
     "FLOAT32_MAX", "MAX_COORDINATE", "MIN_LENGTH", "RELATIVE_PRECISION", "MAX_RADIANCE", "IOR_RANGE",
@@ -75,6 +75,7 @@ MAX_RADIANCE = 1e20           # image texels and irradiance
 IOR_RANGE = (1e-3, 1e3)       # glass; Fresnel's eta and eta^2 stay finite in float32
 FOV_RANGE = (1e-3, 179.999)   # degrees: the focal length W / (2 tan(fov / 2)) stays finite and non-zero
 MAX_SHININESS = 1e6
+MAX_DEPTH = 1024              # [groundtruth] max_depth: path segments of Mitsuba's integrators
 
 
 class SceneError(ValueError):
@@ -186,7 +187,7 @@ def _string(value, where):
 
 
 def _show(value) -> str:
-    text = repr(value)
+    text = ("true" if value else "false") if isinstance(value, bool) else repr(value)   # TOML's spelling
     return text if len(text) <= 40 else text[:37] + "..."
 
 
@@ -323,6 +324,22 @@ class DirectionalLight:
     irradiance: tuple[float, float, float] = _spec((1.0, 1.0, 1.0), _radiance)
 
 
+@dataclass(frozen=True)
+class GroundTruth:
+    """How Mitsuba renders the scene's truth (``[groundtruth]``); the cube-map renderer ignores it.
+
+    ``max_depth``: path segments, Mitsuba's meaning (1 = emitters seen directly, 2 = one bounce to
+    an emitter, ...); ``None`` takes ``compare.groundtruth.default_max_depth`` from the materials. A
+    smaller value declares a restricted path set as the scene's truth (every reference and the
+    path-tracing ladder follow it), e.g. 2: no object seen in another.
+    """
+    max_depth: int | None = _spec(None, _integer(1, MAX_DEPTH))
+
+    @property
+    def is_default(self) -> bool:
+        return self.max_depth is None
+
+
 # the scores a claim may name (compare.metrics: whole image and inside the object mask); for the last
 # two lower is better
 EXPECT_METRICS = ("psnr", "psnr_masked", "ssim", "ssim_masked", "flip", "flip_masked", "relmse", "relmse_masked")
@@ -365,6 +382,7 @@ class Scene:
     description: str = ""
     path: Path = field(default=Path("scene.toml"), compare=False)
     expect: tuple[Expect, ...] = ()       # claims checked by the report; they change no render
+    groundtruth: GroundTruth = GroundTruth()   # the truth's settings (Mitsuba only)
 
     @property
     def name(self) -> str:
@@ -436,7 +454,8 @@ class KeyPath:
 
 
 def _parse_root(data, where: KeyPath, path: Path) -> Scene:
-    _check_keys(data, ("schema", "description", "camera", "environment", "objects", "lights", "expect"), where)
+    _check_keys(data, ("schema", "description", "camera", "environment", "objects", "lights", "expect",
+                       "groundtruth"), where)
     if "schema" not in data:
         where.fail(f"missing key 'schema' (this version reads schema = {SCHEMA})")
     if data["schema"] != SCHEMA:
@@ -449,7 +468,9 @@ def _parse_root(data, where: KeyPath, path: Path) -> Scene:
     lights = tuple(_parse_light(table, where / "lights" / i)
                    for i, table in enumerate(_array_of_tables(data, "lights", where, required=False)))
     description = _apply(_string, data["description"], where / "description") if "description" in data else ""
-    scene = Scene(camera, environment, objects, lights, description, path)
+    groundtruth = _parse_dataclass(GroundTruth, _table(data, "groundtruth", where, required=False),
+                                   where / "groundtruth")
+    scene = Scene(camera, environment, objects, lights, description, path, groundtruth=groundtruth)
     _check_float32(scene, where)          # first: the arithmetic below stays finite in float64
     _check_camera(scene.camera, where / "camera")
     _check_lights_used(scene, where)
@@ -825,6 +846,8 @@ def scene_to_dict(scene: Scene) -> dict[str, Any]:
     data["objects"] = [plain(o) for o in scene.objects]
     if scene.lights:
         data["lights"] = [plain(light) for light in scene.lights]
+    if not scene.groundtruth.is_default:
+        data["groundtruth"] = plain(scene.groundtruth)
     if scene.expect:
         data["expect"] = [plain(claim) for claim in scene.expect]
     return data

@@ -171,3 +171,56 @@ def test11_path_tracing_sees_the_far_box_of_a_distant_scene_from_afar(tmp_path, 
     # the grid's texels are constant over a pixel here: the two agree up to the path tracer's jitter
     assert abs(path.mean() - deterministic.mean()) < 0.02 * deterministic.mean()
     assert (path.max(axis=-1) > 0).all()
+
+
+def _ray_sphere(origin, direction, centre, radius):
+    """Nearest positive hit distance of unit rays [..., 3] with a sphere (inf: none), and the closest
+    approach of each ray's line to the centre (for telling clear hits and misses from grazing ones)."""
+    to_centre = centre - origin
+    along = np.sum(to_centre * direction, axis=-1)
+    closest = np.linalg.norm(to_centre - along[..., None] * direction, axis=-1)
+    half_chord = np.sqrt(np.maximum(radius ** 2 - closest ** 2, 0.0))
+    t = np.where((closest < radius) & (along - half_chord > 1e-9), along - half_chord, np.inf)
+    return t, closest
+
+
+def test12_a_declared_max_depth_is_the_truths_path_set(tmp_path):
+    """``[groundtruth] max_depth = 2``: two mirror balls in a white world show 1 where the reflected ray
+    escapes and 0 where it meets the other ball; without the key both read 1 (a white conductor keeps
+    all of it). Expected: an independent numpy trace of the analytic spheres (only the camera rays
+    are shared), away from grazing rays, where the tessellated balls may decide otherwise."""
+    centres, radius = np.array([[-0.55, 0.0, 0.0], [0.55, 0.0, 0.0]]), 0.5
+    balls = [{"name": f"ball{i}", "shape": "sphere", "tessellation": 256, "position": list(c), "scale": radius,
+              "material": {"type": "mirror"}} for i, c in enumerate(centres)]
+    full = make_scene(tmp_path, balls, environment=white_box(tmp_path), resolution=(64, 32))
+    cut = parse_scene({**{"schema": 1, "groundtruth": {"max_depth": 2}}, **_scene_table(full)}, tmp_path / "cut.toml")
+    assert default_max_depth(cut) == 2 and default_max_depth(full) == 1 + groundtruth.MIRROR_BOUNCES
+    assert resolve_settings(cut)["max_depth"] == resolve_settings(cut, integrator="path")["max_depth"] == 2
+    assert resolve_settings(cut, max_depth=4)["max_depth"] == 4          # an explicit argument still wins
+
+    from envmap_core.camera import camera_frame, pixel_rays
+    origin, dir_world = pixel_rays(camera_frame(full.camera))
+    hits = [_ray_sphere(origin, dir_world, c, radius) for c in centres]
+    first = np.argmin([t for t, _ in hits], axis=0)
+    t_first = np.min([t for t, _ in hits], axis=0)
+    on_ball = np.isfinite(t_first) & (np.min([d for _, d in hits], axis=0) < 0.97 * radius)
+    p_world = origin + np.where(np.isfinite(t_first), t_first, 0)[..., None] * dir_world
+    normal = (p_world - centres[first]) / radius
+    reflected = dir_world - 2 * np.sum(dir_world * normal, -1, keepdims=True) * normal
+    _, approach = _ray_sphere(p_world + 1e-6 * normal, reflected, centres[1 - first], radius)
+    ahead = np.sum((centres[1 - first] - p_world) * reflected, axis=-1) > 0
+    sees_other = on_ball & ahead & (approach < 0.95 * radius)
+    escapes = on_ball & ~(ahead & (approach < 1.05 * radius))
+    assert sees_other.sum() > 40 and escapes.sum() > 200        # both kinds of pixel are there
+
+    image_cut = render(cut, ss=1).mean(axis=-1)
+    image_full = render(full, ss=1).mean(axis=-1)
+    np.testing.assert_allclose(image_cut[sees_other], 0.0, atol=1e-6)
+    np.testing.assert_allclose(image_cut[escapes], 1.0, atol=2e-3)
+    np.testing.assert_allclose(image_full[on_ball & (sees_other | escapes)], 1.0, atol=2e-3)
+
+
+def _scene_table(scene):
+    """The scene as a dict of its tables (for building a variant of it)."""
+    from envmap_core.scene import scene_to_dict
+    return {k: v for k, v in scene_to_dict(scene).items() if k != "schema"}

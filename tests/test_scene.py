@@ -233,3 +233,31 @@ def test14_the_limits_hold_at_their_boundaries(tmp_path):
     assert scene.camera.fov == 179.999 and scene.objects[0].position[2] == -999000000
     assert error_of(tmp_path, MINIMAL.replace('shape = "sphere"', 'shape = "sphere"\nscale = 1e308')) == \
         "scene.toml: objects[0].scale: must fit float32 (|x| <= 3.4e+38), got 1e+308"
+
+
+@pytest.mark.parametrize("table, expected", [
+    ("[groundtruth]\nmax_depth = 0", "scene.toml: groundtruth.max_depth: must be in [1, 1024], got 0"),
+    ("[groundtruth]\nmax_depth = 2.0", "scene.toml: groundtruth.max_depth: expected an integer, got 2.0"),
+    ("[groundtruth]\nmax_depth = true", "scene.toml: groundtruth.max_depth: expected an integer, got true"),
+    ("[groundtruth]\nmaxdepth = 2", "scene.toml: groundtruth.maxdepth: unknown key (did you mean 'max_depth'?)"),
+    ("groundtruth = 2", "scene.toml: groundtruth: expected a table, got 2"),
+])
+def test15_groundtruth_table_is_validated(tmp_path, table, expected):
+    text = MINIMAL.replace("[camera]", table + "\n[camera]") if not table.startswith("groundtruth =") \
+        else table + "\n" + MINIMAL
+    assert error_of(tmp_path, text) == expected
+
+
+def test16_groundtruth_max_depth_is_named_only_when_declared(tmp_path):
+    """Absent: the default (None, resolved from the materials by compare.groundtruth) and not dumped; declared:
+    kept, dumped, read back equal, and part of the digest (the truth's caches follow it)."""
+    plain = load_scene(write(tmp_path, MINIMAL))
+    assert plain.groundtruth.max_depth is None and "groundtruth" not in dump_scene(plain)
+    declared = load_scene(write(tmp_path, MINIMAL.replace("[camera]", "[groundtruth]\nmax_depth = 2\n[camera]"),
+                                "declared.toml"))
+    assert declared.groundtruth.max_depth == 2
+    text = dump_scene(declared)
+    assert "[groundtruth]\nmax_depth = 2\n" in text
+    assert parse_scene(tomllib.loads(text), declared.path) == declared
+    assert scene_digest(declared) != scene_digest(load_scene(write(tmp_path, MINIMAL, "declared.toml")))
+    assert with_overrides(declared, {"groundtruth.max_depth": 3}).groundtruth.max_depth == 3
