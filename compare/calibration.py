@@ -14,7 +14,8 @@ installs. The calibration measures what of that can be measured on one machine:
   case is also scored against the reference rendered with each seed set of ``REFERENCE_SEED_SETS``.
   Another Mitsuba variant or sampler draws other random numbers, so its reference differs by the
   reference's own noise (measured: rough_spheres' scores against the same spp on ``scalar_rgb``
-  moved by up to 0.79 dB PSNR and 0.006 FLIP, beyond the floors), which these seed sets sample.
+  moved by up to 0.79 dB PSNR and 0.006 FLIP with every path in its truth, beyond the floors; 0.035 dB
+  and 0.0010 FLIP with the one-bounce truth it declares), which these seed sets sample.
 
 Not measured here, and so covered by the floors: the Mitsuba variant (the deterministic integrator
 needs a JIT variant, ``llvm_ad_rgb`` or ``cuda_ad_rgb``: ``scalar_rgb`` runs the path tracer only, which

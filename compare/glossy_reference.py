@@ -44,7 +44,7 @@ from .metrics import noise_floor_psnr, psnr
 __all__ = ["DEFAULT_SPP", "DEFAULT_SEEDS", "GlossyReference", "render_glossy_reference", "render_exact_prefiltered",
            "noise_floor_psnr", "object_mask", "object_masks"]
 
-DEFAULT_SPP = 4096        # per seed: floors of 42 to 64 dB per sphere (mean of two) on the shipped rough_spheres
+DEFAULT_SPP = 4096        # per seed (the full report's); rough_spheres' floor: 53.0 dB at half of it x 2 seeds, 96 px
 DEFAULT_SEEDS = (0, 1)
 
 

@@ -420,7 +420,9 @@ def _summary_markdown(document: dict) -> str:
         gt_time = "cached" if gt["cached"] else _ms(gt["seconds"])
         floors = r["floors"]
         lines += [f"## {r['name']}", "",
-                  f"{r['resolution'][0]}x{r['resolution'][1]}, reference: {_reference_text(gt)} ({gt_time}), "
+                  f"{r['resolution'][0]}x{r['resolution'][1]}, reference: {_reference_text(gt)} ({gt_time}"
+                  + (f"; max_depth {r['truth_max_depth']}, a restricted path set declared by the scene"
+                     if r.get("truth_max_depth") else "") + "), "
                   f"floor {_f(floors['methods'])} dB ({gt.get('floor') or 'not measured'})"
                   + (f"; the ladder against the pixel-integral reference, {lg['integrator']} ss {lg['ss']} stratified, "
                      f"floor {_f(floors['ladder'])} dB ({lg.get('floor') or 'not measured'})"

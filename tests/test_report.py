@@ -470,3 +470,25 @@ def test09_end_to_end_tiny(tmp_path, monkeypatch):
     # a second run reads the references from the cache
     index = study.write_report(paths[:1], tmp_path / "again", settings=TINY, progress=False).index
     assert json.loads((index.parent / "metrics.json").read_text())["scenes"][0]["groundtruth"]["cached"] is True
+
+
+def test17_a_declared_path_set_is_the_truth_of_both_references_and_is_named(tmp_path, monkeypatch):
+    """``[groundtruth] max_depth = 1`` (emitters seen directly: a mirror shows black in the truth) on the real
+    renderers: the methods' reference and the ladder's both follow it, the methods (which reflect the
+    environment) score far below the same scene without the key, and page and summary name it."""
+    monkeypatch.setenv("ENVMAP_CACHE", str(tmp_path / "cache"))
+    plain, declared = tmp_path / "plain.toml", tmp_path / "declared.toml"
+    plain.write_text(MIRROR % "mirror")
+    declared.write_text((MIRROR % "mirror").replace("[camera]", "[groundtruth]\nmax_depth = 1\n[camera]"))
+    outcome = study.write_report([plain, declared], tmp_path / "out", settings=TINY, progress=False)
+    assert outcome.failed == ()
+    out = outcome.index.parent
+    scenes = {s["name"]: s for s in json.loads((out / "metrics.json").read_text())["scenes"]}
+    assert scenes["declared"]["truth_max_depth"] == 1 and scenes["plain"]["truth_max_depth"] is None
+    assert scenes["declared"]["groundtruth"]["max_depth"] == scenes["declared"]["ladder_groundtruth"]["max_depth"] == 1
+    assert scenes["plain"]["groundtruth"]["max_depth"] > 1
+    for plain_entry, declared_entry in zip(scenes["plain"]["methods"], scenes["declared"]["methods"]):
+        assert declared_entry["psnr_masked"] < plain_entry["psnr_masked"] - 10, declared_entry["label"]
+    page = html.unescape(outcome.index.read_text())
+    assert page.count("max_depth 1, declared by the scene") == 1
+    assert (out / "summary.md").read_text().count("max_depth 1, a restricted path set declared by the scene") == 1
