@@ -101,7 +101,7 @@ from .errors import InputError
 from .mitsuba_scene import DISTANT_MODES, ENV_WALL_PREFIX, GEOMETRIES, scene_dict
 from .variants import select_variant, use_variant
 
-__all__ = ["render", "trace_rays", "default_max_depth", "resolve_settings", "rough_objects", "INTEGRATORS",
+__all__ = ["render", "trace_rays", "default_max_depth", "pass_seed", "MAX_SEED", "resolve_settings", "rough_objects", "INTEGRATORS",
            "PATHS", "MAX_SS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
@@ -113,6 +113,7 @@ DEFAULT_SPP = 1024        # samples per pixel of the path integrator
 DEFAULT_EPS = 1e-5        # branches of smaller throughput are dropped
 MIRROR_BOUNCES = 5        # specular bounces followed in scenes with mirrors only
 GLASS_BOUNCES = 10        # ... with glass (two interfaces per pass, internal reflections)
+MAX_SEED = (1 << 32) - 1  # the path integrator's seeds: Mitsuba's samplers take 32 bits
 _RAYS_PER_PASS = 1 << 21  # camera rays traced at once (bounds memory)
 _SAMPLES_PER_PASS = 1 << 22
 
@@ -296,8 +297,9 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
         spp = DEFAULT_SPP if spp is None else spp
         if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
             raise InputError(f"spp must be a positive integer, got {spp!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            raise InputError(f"seed must be an integer in [0, {MAX_SEED}] (Mitsuba's samplers take 32 bits), "
+                             f"got {seed!r}")
         if paths != "all":
             raise InputError(f"paths {paths!r} is for the deterministic integrator; the path one follows all paths")
         if jitter is not None:
@@ -320,6 +322,13 @@ def _check_paths(paths) -> None:
 
 # --------------------------------------------------------------------------- path
 
+def pass_seed(seed: int, index: int) -> int:
+    """Mitsuba's seed for pass ``index`` of a render seeded ``seed``: distinct and reproducible, and a
+    32-bit value (Mitsuba's ``sample_tea_32`` takes no more), so that every seed up to :data:`MAX_SEED` renders.
+    Below seed 4294 it is ``seed * 1_000_003 + index`` unchanged, the shipped references' streams."""
+    return (seed * 1_000_003 + index) % (1 << 32)
+
+
 def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
     """Mitsuba's own integrator, averaged over passes of at most _SAMPLES_PER_PASS samples."""
     width, height = mi_scene.sensors()[0].film().crop_size()
@@ -328,8 +337,7 @@ def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
     done = 0
     for index in range(math.ceil(spp / per_pass)):
         count = min(per_pass, spp - done)
-        # distinct, reproducible seeds per pass
-        image = mi.render(mi_scene, spp=count, seed=seed * 1_000_003 + index)
+        image = mi.render(mi_scene, spp=count, seed=pass_seed(seed, index))
         total += np.asarray(image, np.float64)[..., :3] * count
         done += count
         if progress is not None:

@@ -224,3 +224,17 @@ def _scene_table(scene):
     """The scene as a dict of its tables (for building a variant of it)."""
     from envmap_core.scene import scene_to_dict
     return {k: v for k, v in scene_to_dict(scene).items() if k != "schema"}
+
+
+def test13_every_32_bit_seed_renders_the_path_tracer(tmp_path):
+    """Mitsuba's seeds are 32-bit: seed 5000's first pass, 5000 * 1_000_003, overflowed into a TypeError
+    deep in mi.render. Pass seeds are now folded into 32 bits; below 4294 they are unchanged (the shipped
+    references keep their streams, pinned by value here); a seed above 32 bits is a one-line InputError."""
+    assert groundtruth.pass_seed(1000, 0) == 1_000_003_000 and groundtruth.pass_seed(4001, 3) == 4_001_012_006
+    assert all(0 <= groundtruth.pass_seed(seed, 7) < 2 ** 32 for seed in (4294, 5000, 2 ** 40, 10 ** 30))
+    scene = make_scene(tmp_path, [sphere({"type": "mirror", "roughness": 0.3})], resolution=(8, 8))
+    images = [render(scene, integrator="path", spp=4, seed=seed) for seed in (5000, 5001, groundtruth.MAX_SEED)]
+    assert all(np.isfinite(image).all() and image.max() > 0 for image in images)
+    assert not np.array_equal(images[0], images[1]) and not np.array_equal(images[0], images[2])
+    with pytest.raises(InputError, match=r"seed must be an integer in \[0, 4294967295\] .*, got 4294967296$"):
+        render(scene, integrator="path", spp=4, seed=2 ** 32)
