@@ -44,6 +44,14 @@ values are rounded to integers and repeats dropped. Values must be strictly mono
 order that makes things harder: a method's *breaking point* is the first value, in file order,
 at which it fails (e.g. a room shrinking from 1e4 to 1.5 object radii).
 
+Every reference states its own error, its *floor* (a fixed grid's masked PSNR against the same
+integrator at twice the grid; a path-traced reference's seed spread), per point on the page, in
+``sweeps.json`` and the CSV. A score within :data:`compare.metrics.FLOOR_MARGIN_DB` of it reads
+"≥ floor", and a PSNR threshold that close to the lowest floor leaves the breaking point *not
+resolved* (said beside it): the reference cannot tell a pass from a failure there. The shipped
+sweeps' grids are chosen so that none is (at 192 px a 2x2 grid gave floors of 29.5-32.2 dB, too
+low for the distance-map sweeps' 28-35 dB thresholds; they use 4x4, floors 38.5-42.9 dB).
+
 Every point is validated when the file is loaded: the parameter's value at each point is applied
 to the base scene with :func:`envmap_core.scene.with_overrides`, so an out-of-range value is
 reported before anything renders. Errors are :class:`~compare.errors.InputError` with one line
@@ -382,7 +390,10 @@ class SweepResult:
     ``rows``: one dict per (point, line) with ``index``, ``value``, ``scene_value``, ``method``,
     ``fresnel``, ``label``, every score of :func:`compare.metrics.score`, ``failed`` (bool),
     ``nonfinite`` (NaN/Inf values in the method's image), ``nonfinite_reference`` and ``seconds``
-    (the method's render, s). ``breaking`` maps each line's label to its breaking point (the first
+    (the method's render, s), ``reference_integrator``, ``reference_floor_psnr_masked`` (the
+    reference's own error as a masked PSNR; None where not measured), ``reference_floor`` (how it was
+    measured) and ``at_floor`` (:func:`compare.metrics.at_floor`: the masked PSNR is the reference's,
+    not the method's). ``breaking`` maps each line's label to its breaking point (the first
     value, in sweep order, at which it fails) or None when it never fails.
     """
     sweep: Sweep
@@ -409,14 +420,16 @@ def breaking_point(values: Sequence, scores: Sequence[float], failure: Failure):
 
 def sweep_cases(sweep: Sweep, *, quick: bool = False) -> list[engine.Case]:
     """The engine's cases of ``sweep``: every line at every point, untimed, each scored against the
-    reference its ``[groundtruth]`` table names (the engine renders a shared reference once)."""
+    reference its ``[groundtruth]`` table names (the engine renders a shared reference once), with that
+    reference's floor (:class:`compare.engine.Reference`: a fixed grid's distance to itself at twice the
+    grid, a path-traced one's seed spread)."""
     settings = sweep.settings(quick)
     base = sweep.base_point(quick)
     cases = []
     for point in sweep.points(quick):
         # the report's choice of truth (a rough scene: the path tracer's seeds), on the sweep's grid
         reference = selection.reference(sweep.groundtruth.scene_at(point, base), QUICK if quick else FULL,
-                                        ss=settings.ss, geometry=sweep.groundtruth.geometry)
+                                        ss=settings.ss, geometry=sweep.groundtruth.geometry, floor=True)
         for line, (method, mode) in enumerate(sweep.lines):
             cases.append(engine.method_case(f"sweep {sweep.name}/{point.index}/{line}", point.scene,
                                             sweep.line_at(method, point), reference, fresnel=mode,
@@ -441,12 +454,15 @@ def sweep_result(sweep: Sweep, results: Sequence[engine.CaseResult], *, quick: b
             scores = {name: math.nan for name in metrics.METRIC_NAMES}
             scores.update({f"{name}_masked": math.nan for name in metrics.METRIC_NAMES})
         bad = result.nonfinite > 0 or result.nonfinite_reference > 0 or not result.ok
+        floor = result.reference.get("noise_floor_psnr")
         rows.append(dict(index=point.index, value=point.value, scene_value=point.scene_value, method=method.name,
                          params=dict(result.case.method.params), fresnel=mode, label=line_label(method, mode),
                          **scores, failed=bad or sweep.failure.fails(scores[sweep.failure.key]),
                          nonfinite=result.nonfinite, nonfinite_reference=result.nonfinite_reference,
                          mask_pixels=int(np.sum(result.mask)) if result.mask is not None else 0,
-                         error=result.error))
+                         reference_integrator=result.reference.get("integrator"),
+                         reference_floor_psnr_masked=floor, reference_floor=result.reference.get("floor"),
+                         at_floor=metrics.at_floor(scores["psnr_masked"], floor), error=result.error))
     result = SweepResult(sweep, quick, tuple(rows), {}, reference_seconds)
     breaking = {label: breaking_point(*result.curve(label), sweep.failure) for label in result.labels}
     return dataclasses.replace(result, breaking=breaking)

@@ -36,15 +36,17 @@ from matplotlib.figure import Figure
 from envmap_core.files import write_atomic, write_text
 from envmap_core.scene import dump_scene
 
-from . import pages
+from . import metrics, pages
 from .errors import InputError
 from .sweep import SweepResult
 
-__all__ = ["write_sweep_report", "summaries", "plot_failure_curve", "breaking_point_rows", "sweep_document", "ROW_FIELDS"]
+__all__ = ["write_sweep_report", "summaries", "plot_failure_curve", "breaking_point_rows", "reference_floor_min",
+           "sweep_document", "ROW_FIELDS"]
 
 ROW_FIELDS = ("index", "value", "scene_value", "method", "fresnel", "label", "psnr", "ssim", "flip", "relmse",
               "psnr_masked", "ssim_masked", "flip_masked", "relmse_masked", "failed", "nonfinite",
-              "nonfinite_reference", "mask_pixels", "seconds")
+              "nonfinite_reference", "mask_pixels", "seconds", "reference_integrator",
+              "reference_floor_psnr_masked", "at_floor")
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 _MARKERS = ("o", "s", "D", "^", "v", "P", "X", "*")
 _PSNR_SPAN = 50.0    # dB above the threshold where the PSNR axis stops
@@ -103,18 +105,31 @@ def plot_failure_curve(result: SweepResult, path_stem: str | Path) -> None:
 
 def breaking_point_rows(results: Sequence[SweepResult]) -> list[dict]:
     """One dict per sweep x line: ``sweep``, ``line``, ``parameter``, ``failure``, ``breaking_point``
-    (None: never fails), ``last_value`` and ``worst`` (the line's worst score)."""
+    (None: never fails), ``last_value``, ``worst`` (the line's worst score), ``reference_floor_min``
+    (the lowest floor of the sweep's references, masked PSNR dB; None: not measured) and ``unresolved``
+    (a PSNR threshold within :data:`compare.metrics.FLOOR_MARGIN_DB` of that floor, or above it: the
+    references cannot tell a pass from a failure there)."""
     rows = []
     for result in results:
         failure = result.sweep.failure
+        floor = reference_floor_min(result)
+        unresolved = failure.metric == "psnr" and floor is not None and metrics.at_floor(failure.threshold, floor)
         for label in result.labels:
             values, scores = result.curve(label)
             finite = [s for s in scores if not math.isnan(s)]
             worst = (min(finite) if failure.higher_is_better else max(finite)) if finite else math.nan
             rows.append({"sweep": result.sweep.name, "line": label, "parameter": result.sweep.axis_label,
                          "failure": failure.describe(), "breaking_point": result.breaking[label],
-                         "first_value": values[0], "last_value": values[-1], "worst": worst})
+                         "first_value": values[0], "last_value": values[-1], "worst": worst,
+                         "reference_floor_min": floor, "unresolved": unresolved})
     return rows
+
+
+def reference_floor_min(result: SweepResult) -> float | None:
+    """The lowest measured floor of the sweep's references (masked PSNR, dB), or None."""
+    floors = [r["reference_floor_psnr_masked"] for r in result.rows
+              if r.get("reference_floor_psnr_masked") is not None and math.isfinite(r["reference_floor_psnr_masked"])]
+    return min(floors) if floors else None
 
 
 def sweep_document(result: SweepResult) -> dict:
@@ -129,7 +144,8 @@ def sweep_document(result: SweepResult) -> dict:
         "failure": {"metric": sweep.failure.metric, "masked": sweep.failure.masked,
                     "threshold": sweep.failure.threshold, "key": sweep.failure.key},
         "groundtruth": {"scene": sweep.groundtruth.scene, "geometry": sweep.groundtruth.geometry,
-                        "integrator": "deterministic"},
+                        "integrator": _integrator(result), "floor_min_psnr_masked": reference_floor_min(result),
+                        "floor": next((r["reference_floor"] for r in result.rows if r.get("reference_floor")), None)},
         "settings": {"quick": result.quick, "resolution": settings.resolution, "ss": settings.ss},
         "reference_seconds": result.reference_seconds,
         "breaking_points": result.breaking, "rows": list(result.rows),
@@ -182,6 +198,7 @@ def summaries(results: Sequence[SweepResult]) -> list[dict[str, Any]]:
                           "fresnel": fresnel,
                           "breaking_point": row["breaking_point"], "first_value": row["first_value"],
                           "last_value": row["last_value"], "worst": row["worst"],
+                          "reference_floor_min": row["reference_floor_min"], "unresolved": row["unresolved"],
                           "reading": _reading(row, values, sweep.failure.metric)})
         entries.append({"name": sweep.name, "file": sweep.path.name, "description": sweep.description,
                         "parameter": sweep.parameter, "axis_label": sweep.axis_label,
@@ -197,12 +214,14 @@ def _reading(row: dict, values: Sequence, metric: str) -> str:
     unit = " dB" if metric == "psnr" else ""
     worst = "no score" if row["worst"] is None or not math.isfinite(row["worst"]) else f"{row['worst']:.3g}{unit}"
     broken = row["breaking_point"]
+    caveat = (f"; not resolved: the threshold is within {metrics.FLOOR_MARGIN_DB:g} dB of the reference's floor, "
+              f"{row['reference_floor_min']:.1f} dB" if row.get("unresolved") else "")
     if broken is None:
-        return f"holds over the whole range, {row['first_value']:g} to {row['last_value']:g} (worst {worst})"
+        return f"holds over the whole range, {row['first_value']:g} to {row['last_value']:g} (worst {worst}{caveat})"
     at = values.index(broken)
     if at == 0:
-        return f"fails from the first value, {broken:g} (worst {worst})"
-    return f"passes at {values[at - 1]:g}, fails at the next value, {broken:g} (worst {worst})"
+        return f"fails from the first value, {broken:g} (worst {worst}{caveat})"
+    return f"passes at {values[at - 1]:g}, fails at the next value, {broken:g} (worst {worst}{caveat})"
 
 
 def write_sweep_report(results: Sequence[SweepResult], out_dir: str | Path, *,
@@ -242,6 +261,7 @@ def _page(results: Sequence[SweepResult], table: Sequence[dict], report_link: st
               if row.get("error")]
     return pages.render_page("sweeps.html", title=f"envmap-compare sweeps ({len(results)})", table=table,
                              report_link=report_link, nonfinite=nonfinite, failed=failed,
+                             floor_margin=metrics.FLOOR_MARGIN_DB,
                              quick=any(r.quick for r in results), sections=[_section(r) for r in results])
 
 
@@ -252,16 +272,27 @@ def _section(result: SweepResult) -> dict:
     width, height = settings.resolution or sweep.scene.camera.resolution
     rows = []
     for value in dict.fromkeys(r["value"] for r in result.rows):
-        cells = []
+        cells, floor = [], None
         for label in result.labels:
             row = next(r for r in result.rows if r["value"] == value and r["label"] == label)
-            cells.append({"score": row[sweep.failure.key], "failed": row["failed"]})
-        rows.append({"value": value, "cells": cells})
+            cells.append({"score": row[sweep.failure.key], "failed": row["failed"],
+                          "at_floor": row.get("at_floor") and sweep.failure.key == "psnr_masked"})
+            floor = row.get("reference_floor_psnr_masked")
+        rows.append({"value": value, "cells": cells, "floor": floor})
     return {"name": sweep.name, "description": sweep.description, "file": sweep.path.name,
             "scene": sweep.scene.path.name, "parameter": sweep.parameter, "relative_to": sweep.relative_to,
             "width": width, "height": height, "ss": settings.ss, "geometry": sweep.groundtruth.geometry,
             "reference": "the base scene, once" if sweep.groundtruth.scene == "base" else "every point",
+            "integrator": _integrator(result), "floor_how": next((r["reference_floor"] for r in result.rows
+                                                               if r.get("reference_floor")), None),
+            "floor_margin": metrics.FLOOR_MARGIN_DB,
             "reference_seconds": result.reference_seconds, "failure": sweep.failure.describe(),
             "axis_label": sweep.axis_label, "labels": list(result.labels), "rows": rows}
 
 
+
+
+def _integrator(result: SweepResult) -> str:
+    """The references' Mitsuba integrator ("deterministic", "path"; both, joined, if points differ)."""
+    found = list(dict.fromkeys(r.get("reference_integrator") or "deterministic" for r in result.rows))
+    return " / ".join(found) if found else "deterministic"

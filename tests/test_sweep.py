@@ -197,9 +197,10 @@ class _Synthetic:
     Picklable (plain attributes, bound methods), as engine.Renderers asks.
     """
 
-    def __init__(self, nan_at=None):
+    def __init__(self, nan_at=None, floor=None):
         self.references = 0
         self.nan_at = nan_at
+        self.floor = floor          # the floor its references state (dB), when the case asks for one
 
     def renderers(self) -> engine.Renderers:
         return engine.Renderers(cubemap=self.cubemap, reference=self.reference, path=self.path)
@@ -209,6 +210,8 @@ class _Synthetic:
         w, h = reference.scene.camera.resolution
         info = {"integrator": "synthetic", "ss": reference.ss, "geometry": reference.geometry, "cached": False,
                 "seconds": 0.0, "key": f"synthetic-{reference.key[0]}", "variant": "synthetic"}
+        if reference.floor and self.floor is not None:
+            info.update(noise_floor_psnr=self.floor, floor="a synthetic floor")
         return np.full((h, w, 3), 0.5, np.float32), self._mask(reference.scene), info
 
     @staticmethod
@@ -284,6 +287,42 @@ def test10_report_writes_curves_tables_json_and_page(tmp_path):
         r["psnr_masked"] for r in result.rows if r["method"] == "box_projected" and not math.isnan(r["psnr_masked"])))
 
 
+@pytest.mark.parametrize("floor, unresolved", [(40.0, False), (32.5, True)])
+def test13_each_reference_states_its_floor_and_scores_at_it_read_at_floor(tmp_path, floor, unresolved):
+    """The references are asked for their floor; a masked PSNR within 3 dB of it (or above) is flagged and
+    printed "≥ floor", and a PSNR threshold within 3 dB of the lowest floor leaves the breaking point
+    unresolved. Expected values by hand: per_pixel_eye scores 34.2 / 28.4 dB at x = 1 / 2, inf at 0."""
+    from compare.sweep import sweep_cases
+    from compare.metrics import FLOOR_MARGIN_DB
+    sweep = load_sweep(write_sweep(tmp_path))
+    assert all(case.reference.floor for case in sweep_cases(sweep))
+    result = run_sweep(sweep, renderers=_Synthetic(floor=floor).renderers())
+    assert all(r["reference_floor_psnr_masked"] == floor and r["reference_floor"] == "a synthetic floor"
+               for r in result.rows)
+    for r in result.rows:
+        assert r["at_floor"] == (r["psnr_masked"] >= floor - FLOOR_MARGIN_DB), (r["label"], r["value"])
+    ppe = {r["value"]: r["at_floor"] for r in result.rows if r["method"] == "per_pixel_eye"}
+    assert ppe == {0.0: True, 1.0: floor == 32.5, 2.0: False}
+    assert all(r["at_floor"] for r in result.rows if r["method"] == "box_projected")      # exact: inf
+    rows = breaking_point_rows([result])
+    assert all(r["reference_floor_min"] == floor and r["unresolved"] is unresolved for r in rows)
+    index = write_sweep_report([result], tmp_path / "out")
+    page = index.read_text()
+    assert page.count("≥ floor") == 1 + sum(r["at_floor"] for r in result.rows)     # the legend, then the cells
+    assert ("not resolved: threshold at the floor" in page) is unresolved
+    from compare.sweep_report import summaries
+    readings = [line["reading"] for line in summaries([result])[0]["lines"]]
+    assert all(("not resolved: the threshold is within 3 dB of the reference's floor, 32.5 dB" in r) is unresolved
+               for r in readings)
+    assert "a synthetic floor" in page and "synthetic integrator" in page
+    document = json.loads((tmp_path / "out" / "sweeps.json").read_text())["sweeps"][0]
+    assert document["groundtruth"]["floor_min_psnr_masked"] == floor
+    assert document["groundtruth"]["integrator"] == "synthetic"
+    table = list(csv.DictReader(io.StringIO((tmp_path / "out" / "s.csv").read_text())))
+    assert [r["at_floor"] == "True" for r in table] == [r["at_floor"] for r in result.rows]
+    assert {r["reference_floor_psnr_masked"] for r in table} == {f"{floor:.6g}"}
+
+
 # --------------------------------------------------------------------------- the command, for real
 
 @pytest.mark.slow
@@ -306,6 +345,8 @@ def test11_every_shipped_sweep_runs_quick_from_the_cli_without_nan_or_inf(scenes
         assert all(r["nonfinite"] == 0 and r["nonfinite_reference"] == 0 for r in result.rows), result.sweep.name
         assert all(r["error"] is None for r in result.rows), result.sweep.name
         assert (tmp_path / "out" / f"{result.sweep.name}.png").is_file()
+        floors = [r["reference_floor_psnr_masked"] for r in result.rows]        # every reference states one
+        assert all(f is not None and not math.isnan(f) for f in floors), (result.sweep.name, floors)
     by_name = {r.sweep.name: r for r in results}
     # box_projected is exact for a box room: it never breaks in the parallax sweeps
     for name in ("offset", "box_size", "tilt"):
