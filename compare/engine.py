@@ -23,8 +23,9 @@ back with ``error`` set to a one-line message and no image, and the run goes on.
 Timing of a cube-map case: a :class:`~envmap_core.render.Renderer` is set up once (``setup_s``:
 mesh and texture upload), then one cold frame (``cold_s``: kernel compilation and the method's
 ``prepare``, a probe capture say, included) and ``frames`` warm frames are timed; ``seconds`` is
-the warm median. A path-tracing case: one untimed warm-up render, then the timed
-render (``seconds``: the whole call, Mitsuba's scene construction included).
+the warm median. A path-tracing case: an untimed warm-up (one pass of each pass size the render
+uses, :func:`compare.groundtruth.pass_counts`), then the timed render (``seconds``: the whole
+call, Mitsuba's scene construction included).
 """
 
 from __future__ import annotations
@@ -273,8 +274,10 @@ def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarr
                       "frames": len(warm), "exclusive": exclusive}
         image, mask = np.asarray(result.image, np.float32), np.asarray(result.mask, bool)
     else:
-        if case.timed:
-            renderers.path(case.scene, case.spp, WARMUP_SEED)     # warm-up, untimed
+        if case.timed:      # warm-up, untimed: one pass of each size the render uses (not the whole render)
+            width, height = case.scene.camera.resolution
+            for count in dict.fromkeys(groundtruth.pass_counts(width, height, case.spp)):
+                renderers.path(case.scene, count, WARMUP_SEED)
         mark = time.perf_counter()
         image = np.asarray(renderers.path(case.scene, case.spp, case.seed), np.float32)
         if case.timed:

@@ -101,7 +101,7 @@ from .errors import InputError
 from .mitsuba_scene import DISTANT_MODES, ENV_WALL_PREFIX, GEOMETRIES, scene_dict
 from .variants import select_variant, use_variant
 
-__all__ = ["render", "trace_rays", "default_max_depth", "pass_seed", "MAX_SEED", "resolve_settings", "rough_objects",
+__all__ = ["render", "trace_rays", "default_max_depth", "pass_seed", "pass_counts", "MAX_SEED", "resolve_settings", "rough_objects",
            "INTEGRATORS", "PATHS", "MAX_SS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
@@ -329,14 +329,22 @@ def pass_seed(seed: int, index: int) -> int:
     return (seed * 1_000_003 + index) % (1 << 32)
 
 
-def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
-    """Mitsuba's own integrator, averaged over passes of at most _SAMPLES_PER_PASS samples."""
-    width, height = mi_scene.sensors()[0].film().crop_size()
+def pass_counts(width: int, height: int, spp: int) -> tuple[int, ...]:
+    """Samples per pixel of each pass of a ``width x height`` path-traced render at ``spp``: as many
+    full passes of at most ~4M samples as fit, then the remainder. Mitsuba compiles a kernel per pass
+    size, so rendering each distinct count once (one pass each) warms every kernel the render uses
+    (measured: after a 1-spp warm-up the first 256-spp render at 192^2 ran 11-15 % slower than the next)."""
     per_pass = max(1, min(spp, _SAMPLES_PER_PASS // (width * height)))
+    full, remainder = divmod(spp, per_pass)
+    return (per_pass,) * full + ((remainder,) if remainder else ())
+
+
+def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
+    """Mitsuba's own integrator, averaged over the passes of :func:`pass_counts`."""
+    width, height = mi_scene.sensors()[0].film().crop_size()
     total = np.zeros((height, width, 3), np.float64)
     done = 0
-    for index in range(math.ceil(spp / per_pass)):
-        count = min(per_pass, spp - done)
+    for index, count in enumerate(pass_counts(width, height, spp)):
         image = mi.render(mi_scene, spp=count, seed=pass_seed(seed, index))
         total += np.asarray(image, np.float64)[..., :3] * count
         done += count

@@ -291,3 +291,32 @@ def test10_method_parameters_on_the_command_line(tmp_path):
     image = read_image(tmp_path / "black.exr")
     covered = render(load_scene(SCENES / "flat_mirror.toml")).mask
     assert np.all(image[covered] == 0) and np.any(image[~covered] > 0)   # gain 0: black mirror, lit room
+
+
+def test11_a_timed_path_case_warms_one_pass_of_each_size_then_renders_once(tmp_path):
+    """The warm-up renders one pass of each pass size the timed render uses (Mitsuba compiles per pass
+    size), not the whole render: at 192 x 192 and 1024 spp, passes of 113 (4M samples // 192^2) and the
+    remainder 7, by hand; an untimed case renders once, with no warm-up. The pass sizes sum to the spp."""
+    from compare.groundtruth import pass_counts
+    assert pass_counts(192, 192, 1024) == (113,) * 9 + (7,) and sum(pass_counts(192, 192, 1024)) == 1024
+    assert pass_counts(192, 192, 113) == (113,) and pass_counts(96, 96, 256) == (256,)
+    assert pass_counts(4096, 4096, 3) == (1, 1, 1)                    # more pixels than a pass: 1 spp each
+    calls = []
+
+    def path(scene, spp, seed):
+        calls.append((spp, seed))
+        return np.zeros((*scene.camera.resolution[::-1], 3), np.float32)
+
+    def reference(ref, use_cache, cache_dir):
+        w, h = ref.scene.camera.resolution
+        return np.zeros((h, w, 3), np.float32), np.ones((h, w), bool), {"key": "r", "cached": True}
+
+    scene = selection.resized(load_scene(SCENES / "flat_mirror.toml"), 192)
+    assert scene.camera.resolution == (192, 192)
+    ref = engine.Reference(scene, 1)
+    renderers = engine.Renderers(cubemap=None, reference=reference, path=path)
+    results = engine.run_cases([engine.path_case("timed", scene, 1024, 5, ref),
+                                engine.path_case("untimed", scene, 16, 6, ref, timed=False)], renderers=renderers)
+    assert all(r.ok for r in results), [r.error for r in results]
+    assert sorted(calls) == sorted([(16, 6), (113, engine.WARMUP_SEED), (7, engine.WARMUP_SEED), (1024, 5)])
+    assert calls.index((1024, 5)) > max(calls.index((113, engine.WARMUP_SEED)), calls.index((7, engine.WARMUP_SEED)))
