@@ -87,7 +87,6 @@ leaves out; ``deterministic`` follows the model (directional lights with shadows
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import drjit as dr
@@ -101,8 +100,9 @@ from .errors import InputError
 from .mitsuba_scene import DISTANT_MODES, ENV_WALL_PREFIX, GEOMETRIES, scene_dict
 from .variants import select_variant, use_variant
 
-__all__ = ["render", "trace_rays", "default_max_depth", "pass_seed", "pass_counts", "MAX_SEED", "resolve_settings", "rough_objects",
-           "INTEGRATORS", "PATHS", "MAX_SS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS", "MIRROR_BOUNCES", "GLASS_BOUNCES"]
+__all__ = ["render", "trace_rays", "default_max_depth", "pass_seed", "pass_counts", "MAX_SEED", "resolve_settings",
+           "rough_objects", "INTEGRATORS", "PATHS", "MAX_SS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS",
+           "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
 PATHS = ("all", "two_transmissions", "two_transmissions_only")   # path sets the deterministic integrator follows

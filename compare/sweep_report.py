@@ -145,7 +145,7 @@ def sweep_document(result: SweepResult) -> dict:
                     "threshold": sweep.failure.threshold, "key": sweep.failure.key},
         "groundtruth": {"scene": sweep.groundtruth.scene, "geometry": sweep.groundtruth.geometry,
                         "integrator": _integrator(result), "floor_min_psnr_masked": reference_floor_min(result),
-                        "floor": next((r["reference_floor"] for r in result.rows if r.get("reference_floor")), None)},
+                        "floor": _floor_how(result)},
         "settings": {"quick": result.quick, "resolution": settings.resolution, "ss": settings.ss},
         "reference_seconds": result.reference_seconds,
         "breaking_points": result.breaking, "rows": list(result.rows),
@@ -283,8 +283,7 @@ def _section(result: SweepResult) -> dict:
             "scene": sweep.scene.path.name, "parameter": sweep.parameter, "relative_to": sweep.relative_to,
             "width": width, "height": height, "ss": settings.ss, "geometry": sweep.groundtruth.geometry,
             "reference": "the base scene, once" if sweep.groundtruth.scene == "base" else "every point",
-            "integrator": _integrator(result), "floor_how": next((r["reference_floor"] for r in result.rows
-                                                               if r.get("reference_floor")), None),
+            "integrator": _integrator(result), "floor_how": _floor_how(result),
             "floor_margin": metrics.FLOOR_MARGIN_DB,
             "reference_seconds": result.reference_seconds, "failure": sweep.failure.describe(),
             "axis_label": sweep.axis_label, "labels": list(result.labels), "rows": rows}
@@ -296,3 +295,8 @@ def _integrator(result: SweepResult) -> str:
     """The references' Mitsuba integrator ("deterministic", "path"; both, joined, if points differ)."""
     found = list(dict.fromkeys(r.get("reference_integrator") or "deterministic" for r in result.rows))
     return " / ".join(found) if found else "deterministic"
+
+
+def _floor_how(result: SweepResult) -> str | None:
+    """How the sweep's reference floors were measured (the first point that says), or None."""
+    return next((r["reference_floor"] for r in result.rows if r.get("reference_floor")), None)
