@@ -324,7 +324,7 @@ def test15_the_check_measures_independently_computed_values_against_the_calibrat
         view1 = _independent_scores(entry.key.scene, (0.25, 0.25))
         rows = {row.metric: row for row in result.rows if row.key == entry.key}
         # both references stay below 1: no HDR-FLIP there
-        assert set(rows) == set(baseline.METRICS) - {"hdr_flip_masked"}
+        assert set(rows) == set(baseline.METRICS) - set(baseline.HDR_METRICS)
         for metric, row in rows.items():
             assert row.value == pytest.approx(view0[metric], rel=1e-9, abs=1e-12)
             # and the levels come from both views' scores at every thread count (bit-identical across

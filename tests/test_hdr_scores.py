@@ -13,7 +13,7 @@ import pytest
 
 from compare import engine
 from compare.baseline import calibration
-from compare.baseline.thresholds import OK
+from compare.baseline.thresholds import FAIL, OK
 from compare.engine import plans
 from compare.engine.selection import QUICK, load_scenes
 from envmap_core import methods as registry
@@ -74,17 +74,23 @@ def test01_halved_highlights_leave_clipped_psnr_and_move_hdr_flip(glossy):
     assert abs(halved.scores["hdr_flip_masked"] - glossy.scores["hdr_flip_masked"]) >= 0.02
 
 
-def test02_a_ten_percent_dimmer_sun_moves_hdr_flip_only(glossy):
+def test02_a_ten_percent_dimmer_sun_trips_the_ev_error_and_nothing_clipped(glossy):
     """Independent: the check's levels as the calibration sets them from the undimmed scores (one sample:
     the floors' margins), applied to the dimmed render. The clipped scores stay exactly where they were
-    (the check passes them); HDR-FLIP moves, by 0.0008 at --quick: less than the warn margin 0.005,
-    so at these margins the check does not flag a 10 % dimmer highlight on this scene."""
+    (the check passes them); HDR-FLIP, near its maximum on glossy's misplaced highlight, moves by 0.0009
+    at --quick, inside its margin; the EV error (the sun's reflection carries most of the light) moves
+    from 0.232 to 0.374 EV, past its fail level. Bug caught: the EV error computed on clipped values
+    (it would not move), or its margins so wide a 10 % dimmer sun passes."""
     dimmed = _scores("glossy", factor=0.9)
     for name in CLIPPED:
         assert dimmed.scores[name] == glossy.scores[name], name
         assert calibration.limit_from_samples(name, [glossy.scores[name]]).status(dimmed.scores[name]) == OK
     moved = abs(dimmed.scores["hdr_flip_masked"] - glossy.scores["hdr_flip_masked"])
-    assert moved > 1e-4
-    limit = calibration.limit_from_samples("hdr_flip_masked", [glossy.scores["hdr_flip_masked"]])
-    assert limit.fail - limit.mean == pytest.approx(0.01, abs=1e-4)      # the floor's fail margin
+    assert 1e-4 < moved < 0.005
+    limit = calibration.limit_from_samples("ev_error_masked", [glossy.scores["ev_error_masked"]])
+    assert limit.status(dimmed.scores["ev_error_masked"]) == FAIL
+    # the light glossy's image holds, against the truth's: about 85 % undimmed, 77 % dimmed
+    assert 2 ** -glossy.scores["ev_error_masked"] == pytest.approx(0.85, abs=0.03)
+    assert dimmed.scores["ev_error_masked"] - glossy.scores["ev_error_masked"] == pytest.approx(
+        -math.log2(0.9), abs=0.03)
     assert math.isfinite(glossy.scores["hdr_flip"]) and math.isfinite(dimmed.scores["hdr_flip"])

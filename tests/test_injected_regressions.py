@@ -23,9 +23,11 @@ import importlib
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from compare import cli
+from envmap_core.cubemap import CubeMap
 from envmap_core.methods import refraction, registry
 
 render = importlib.import_module("envmap_core.render")     # the module (envmap_core.render is also a function)
@@ -142,3 +144,26 @@ def test06_glossy_without_the_dominant_direction(cache, tmp_path, monkeypatch, c
     assert code == 2, out
     # measured: psnr_masked 25.17 dB against the fail level 28.33 (flip_masked fails too)
     assert ("rough_spheres/glossy", "psnr_masked") in _failures(out), out
+
+
+@pytest.mark.slow
+def test07_the_sun_ten_percent_dimmer_in_the_cube_map(cache, tmp_path, monkeypatch, capsys):
+    """The cube map the renderer samples with every texel above 1 (on sun_glossy: the sun; its sky stays
+    below 0.6) scaled by 0.9, kept at 1 or more: what a half-float clamp or a lossy bake of the
+    brightest texels does. The clipped scores see white either way; the EV error (the light the image
+    holds, unclipped) is what must trip."""
+    original = render.environment_cubemap
+
+    def dimmed(scene):
+        faces = original(scene).faces
+        return CubeMap(np.where(faces > 1.0, np.maximum(1.0, 0.9 * faces), faces))
+
+    monkeypatch.setattr(render, "environment_cubemap", dimmed)
+    code, out = _check("sun_glossy", cache, tmp_path, capsys)
+    assert code == 2, out
+    failures = _failures(out)
+    assert ("sun_glossy/glossy", "ev_error_masked") in failures, out
+    # measured: ev_error_masked 0.373 EV against the fail level 0.292 (glossy and glossy_box); no clipped score
+    # trips, and glossy's even read "better" (masked PSNR 13.29 -> 13.56 dB, FLIP 0.454 -> 0.443, HDR-FLIP
+    # 0.549 -> 0.538: its sun is spread too wide, and a dimmer one is less wrong around it)
+    assert not {(case, metric) for case, metric in failures if metric in ("psnr_masked", "ssim_masked", "flip_masked")}, out

@@ -336,3 +336,36 @@ def test15_the_display_transform_sets_the_clipped_scores(rng):
     scores = metrics.score(true, test, mask=None, display=shown)
     assert scores["psnr"] == pytest.approx(psnr) and scores["flip"] == pytest.approx(metrics.flip(true, test, display=shown))
     assert "ACES" in metrics.describe_scored_images(shown)
+
+
+def test16_ev_error_counts_stops_of_light_on_unclipped_values():
+    """Independent: means of luminance worked out by hand (Rec. 709 weights 0.2126, 0.7152, 0.0722).
+    Bugs caught: the log of a mean taken as the mean of logs, a natural log, clipping to [0, 1] before
+    the mean (the highlight case gives 0), the weights mixed up (the colour case), the mask ignored."""
+    grey = np.full((16, 16, 3), 0.5, np.float32)
+    assert metrics.ev_error(grey, grey * 0.5) == pytest.approx(1.0, abs=1e-12)       # half the light: 1 stop
+    assert metrics.ev_error(grey, grey * 4.0) == pytest.approx(2.0, abs=1e-12)       # four times: 2 stops
+    # a highlight of 100 on a tenth of the pixels, 0.5 elsewhere, dimmed by 10 %: means 10.45 and 9.45
+    true = np.full((20, 20, 3), 0.5, np.float32)
+    true[:2] = 100.0
+    dimmed = true.copy()
+    dimmed[:2] = 90.0
+    assert metrics.ev_error(true, dimmed) == pytest.approx(abs(math.log2(9.45 / 10.45)), rel=1e-6)   # 0.1451
+    # equal luminance in another colour: pure red 1 against pure green 0.2126 / 0.7152
+    red = np.zeros((4, 4, 3), np.float32)
+    red[..., 0] = 1.0
+    green = np.zeros((4, 4, 3), np.float32)
+    green[..., 1] = 0.2126 / 0.7152
+    assert metrics.ev_error(red, green) == pytest.approx(0.0, abs=1e-6)
+    # the mask: only its pixels count
+    mask = np.zeros((20, 20), bool)
+    mask[5:] = True
+    outside = true.copy()
+    outside[:5] = 7.0
+    assert metrics.ev_error(true, outside, mask=mask) == 0.0
+    scores = metrics.score(true, dimmed, mask=mask)
+    assert scores["ev_error_masked"] == 0.0 and scores["ev_error"] == pytest.approx(0.1451, abs=1e-4)
+    # edges: a black test image is infinitely far; a black reference has no ratio; an empty mask none
+    assert metrics.ev_error(grey, np.zeros_like(grey)) == math.inf
+    assert math.isnan(metrics.ev_error(np.zeros_like(grey), grey))
+    assert math.isnan(metrics.ev_error(grey, grey, mask=np.zeros((16, 16), bool)))

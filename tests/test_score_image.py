@@ -161,6 +161,7 @@ def test08_an_hdr_reference_ships_its_linear_images(rendered, tmp_path):
     index = write_score_page(bright, tmp_path / "page", settings="QUICK")
     html = index.read_text()
     assert '<script src="linear.js"></script>' in html and "envmapDisplay" in html
+    assert "HDR-FLIP ↓" in html and "EV error ↓" in html            # the highlight-seeing scores' columns
     script = (index.parent / "linear.js").read_text()
     for key, png, image in (("reference", "reference.png", bright.reference_image), ("image", "image.png", bright.image)):
         text = re.search(rf'\["{key}"\] = "([^"]+)"', script).group(1)

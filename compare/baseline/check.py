@@ -9,9 +9,12 @@ Metrics and levels
 ------------------
 The metrics are those of :mod:`compare.scoring.metrics` inside the object mask: ``psnr_masked`` and
 ``ssim_masked`` (higher is better: a value *below* a level trips it), ``flip_masked`` and, for a
-case whose reference exceeds 1, ``hdr_flip_masked`` (lower is better: a value *above* a level trips
-it; HDR-FLIP over the reference's own exposure range, so it sees the highlights the clipped metrics
-clip away). A value equal to a level passes; NaN fails.
+case whose reference exceeds 1 (:data:`~compare.baseline.thresholds.HDR_METRICS`), ``hdr_flip_masked``
+and ``ev_error_masked`` (lower is better: a value *above* a level trips it). Those two see the
+highlights the clipped metrics clip away: HDR-FLIP over the reference's own exposure range sees
+their shape, the EV error (stops of light missing or added, unclipped) their energy: a sun's
+reflection 10 % too dim moves it by 0.14 EV on ``sun_glossy`` while HDR-FLIP, already near its
+maximum on glossy's misplaced highlight, moves by 0.001. A value equal to a level passes; NaN fails.
 
 The levels are one-sided: a score that moves *towards* the reference passes. A score better than
 the baseline's mean by more than its warn margin is shown as ``better`` with a note (exit code
@@ -51,7 +54,7 @@ from compare.engine import plans, selection
 from compare.engine.progress import progress_bar
 from compare.errors import InputError
 from compare.scoring import errormaps
-from compare.baseline.thresholds import (BETTER, DECIMALS, EXIT_CODES, FAIL, METRICS, NOTE, OK, WARN, CaseKey, Settings,
+from compare.baseline.thresholds import (BETTER, DECIMALS, EXIT_CODES, FAIL, HDR_METRICS, METRICS, NOTE, OK, WARN, CaseKey, Settings,
                          Thresholds, _family, load_thresholds)
 
 __all__ = ["Row", "Problem", "CheckResult", "compare", "format_table", "result_to_json", "VERSIONED", "turned",
@@ -324,8 +327,8 @@ def measure(scene_paths, settings, methods, *, shifts: Sequence[tuple[float, flo
             max_abs_diff = max(max_abs_diff, float(np.abs(result.image - first[key]).max()))
             continue
         for metric in METRICS:
-            if metric.startswith("hdr_flip") and result.reference.get("hdr_flip_exposures") is None:
-                continue            # not computed: an LDR reference
+            if metric in HDR_METRICS and result.reference.get("hdr_flip_exposures") is None:
+                continue            # an LDR reference: not held
             samples.setdefault(key, {}).setdefault(metric, []).append(result.scores[metric])
         if view == 0:
             first[key] = result.image

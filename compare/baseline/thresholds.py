@@ -40,21 +40,23 @@ from compare.errors import InputError
 from compare.scoring.metrics import HIGHER_IS_BETTER, higher_is_better
 
 __all__ = [
-    "SCHEMA", "METRICS", "WARN_SIGMAS", "FAIL_SIGMAS", "WARN_FLOOR", "FAIL_FLOOR", "DECIMALS",
+    "SCHEMA", "METRICS", "HDR_METRICS", "WARN_SIGMAS", "FAIL_SIGMAS", "WARN_FLOOR", "FAIL_FLOOR", "DECIMALS",
     "PSNR_CAP", "OK", "BETTER", "WARN", "FAIL", "NOTE", "EXIT_CODES", "CaseKey", "Limit", "Entry", "Settings",
     "Calibration", "Thresholds", "parse_thresholds", "load_thresholds", "dump_thresholds", "write_thresholds",
     "SHIPPED_PACKAGE_DIR", "shipped_thresholds",
 ]
 
 SCHEMA = 1
-# the metrics the baseline holds; hdr_flip_masked only for a case whose reference exceeds 1 (HDR-FLIP is not
-# computed elsewhere)
-METRICS = ("psnr_masked", "ssim_masked", "flip_masked", "hdr_flip_masked")
+# the metrics the baseline holds; HDR_METRICS only for a case whose reference exceeds 1 (HDR-FLIP is not computed
+# elsewhere; the EV error is, but there the clipped scores already see how much light an image has)
+METRICS = ("psnr_masked", "ssim_masked", "flip_masked", "hdr_flip_masked", "ev_error_masked")
+HDR_METRICS = ("hdr_flip_masked", "ev_error_masked")
 WARN_SIGMAS = 2.0
 FAIL_SIGMAS = 3.0
-WARN_FLOOR = {"psnr": 0.5, "ssim": 0.005, "flip": 0.005, "hdr_flip": 0.005, "relmse": 0.005}   # smallest margins
-FAIL_FLOOR = {"psnr": 1.0, "ssim": 0.01, "flip": 0.01, "hdr_flip": 0.01, "relmse": 0.01}
-DECIMALS = {"psnr": 2, "ssim": 4, "flip": 4, "hdr_flip": 4, "relmse": 4}                  # levels are rounded to these
+# the smallest margins (EV error: 0.03 / 0.06 EV, about 2 % / 4 % of the light)
+WARN_FLOOR = {"psnr": 0.5, "ssim": 0.005, "flip": 0.005, "hdr_flip": 0.005, "relmse": 0.005, "ev_error": 0.03}
+FAIL_FLOOR = {"psnr": 1.0, "ssim": 0.01, "flip": 0.01, "hdr_flip": 0.01, "relmse": 0.01, "ev_error": 0.06}
+DECIMALS = {"psnr": 2, "ssim": 4, "flip": 4, "hdr_flip": 4, "relmse": 4, "ev_error": 3}   # levels are rounded to these
 # dB: the PSNR of 8-bit quantization error, 10 log10(12 * 255^2); calibration samples above it count as it
 PSNR_CAP = 10.0 * math.log10(12.0 * 255.0 ** 2)
 
@@ -343,8 +345,8 @@ _HEADER = """\
 # Written by `envmap-compare check --update` (see reports/README.md); `envmap-compare check` compares
 # a run at [settings] against it: below a minimum's (above a maximum's) warn level -> exit 1, fail
 # level -> exit 2. Metrics inside the object mask: psnr_masked (dB) and ssim_masked are minimums,
-# flip_masked and hdr_flip_masked (scenes whose reference exceeds 1) maximums. mean and sigma: the
-# calibration samples each pair of levels came from.
+# flip_masked, and for scenes whose reference exceeds 1 hdr_flip_masked and ev_error_masked (EV),
+# maximums. mean and sigma: the calibration samples each pair of levels came from.
 """
 
 

@@ -35,6 +35,7 @@ from compare.scoring import errormaps, metrics
 __all__ = ["write_score_page", "score_document"]
 
 _METRIC_COLUMNS = (("psnr", 2), ("ssim", 4), ("flip", 4), ("relmse", 4))
+_HDR_COLUMNS = (("hdr_flip", 4), ("ev_error", 3))          # for an HDR reference (the report's too)
 
 
 def score_document(result, *, settings: str) -> dict[str, Any]:
@@ -90,7 +91,7 @@ def write_score_page(result, out_dir: str | os.PathLike, *, settings: str) -> Pa
     html = pages.render_page(
         "compare.engines", "score.html", title=f"{document['label']} on {document['scene']}: scored",
         script=pages.viewer_script(), d=document, scene=result.case.scene,
-        metric_columns=_METRIC_COLUMNS, ssim_border=metrics.SSIM_BORDER,
+        metric_columns=_METRIC_COLUMNS + (_HDR_COLUMNS if hdr else ()), ssim_border=metrics.SSIM_BORDER,
         reference_max=float(np.max(image_true)), hdr=hdr, linear=linear,
         data=json.dumps(pages.json_safe(data)).replace("</", "<\\/"))
     index = out_dir / "index.html"

@@ -207,7 +207,7 @@ def _second_scores(result: engine.CaseResult | None) -> dict[str, float] | None:
     if result is None or not result.ok:
         return None
     return {k: result.scores[k] for k in ("psnr_masked", "ssim_masked", "flip_masked", "hdr_flip_masked",
-                                          "relmse_masked")}
+                                          "relmse_masked", "ev_error_masked")}
 
 
 def _reference_image(results: Sequence[engine.CaseResult]) -> np.ndarray | None:
@@ -437,21 +437,24 @@ def _summary_markdown(document: dict) -> str:
                   + (f"; the ladder against the pixel-integral reference, {lg['integrator']} ss {lg['ss']} stratified, "
                      f"floor {_f(floors['ladder'])} dB ({lg.get('floor') or 'not measured'})"
                      if lg.get("key") != gt.get("key") else "")
-                  + (f"; HDR (max {r['reference_max']:.3g}): read HDR-FLIP and relMSE" if r["hdr"] else ""), "",
+                  + (f"; HDR (max {r['reference_max']:.3g}): read HDR-FLIP, relMSE and the EV error" if r["hdr"] else ""), "",
                   f"Scored images (PSNR, SSIM, FLIP): {r['scored_images']}."
                   + (f" HDR-FLIP: linear images, the reference's exposure range {_exposure_text(r)}."
                      if r.get("hdr_flip_exposures") else ""), "",
                   f"PSNR masked within {metrics.FLOOR_MARGIN_DB:g} dB of its reference's floor (or above): ≥ floor "
                   "(the measured value in metrics.json).", "",
                   "| method | time | PSNR | PSNR masked | SSIM masked | FLIP masked |"
-                  + (" HDR-FLIP masked |" if r.get("hdr_flip_exposures") else "") + " relMSE masked |",
-                  "|---|---:|---:|---:|---:|---:|" + ("---:|" if r.get("hdr_flip_exposures") else "") + "---:|"]
+                  + (" HDR-FLIP masked |" if r.get("hdr_flip_exposures") else "") + " relMSE masked |"
+                  + (" EV error masked |" if r["hdr"] else ""),
+                  "|---|---:|---:|---:|---:|---:|" + ("---:|" if r.get("hdr_flip_exposures") else "") + "---:|"
+                  + ("---:|" if r["hdr"] else "")]
         for e in r["methods"] + r["ladder"]:
             masked = "≥ floor" if e.get("at_floor") else _f(e["psnr_masked"])
             seconds = _ms(e["seconds"]) + (" (CPU emulation)" if timing.emulated(e.get("timing") or {}) else "")
             hdr = f" {_f(e['hdr_flip_masked'], 4)} |" if r.get("hdr_flip_exposures") else ""
+            ev = f" {_f(e['ev_error_masked'], 3)} |" if r["hdr"] else ""
             lines.append(f"| {e['label']} | {seconds} | {_f(e['psnr'])} | {masked} "
-                         f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} |{hdr} {_f(e['relmse_masked'], 4)} |")
+                         f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} |{hdr} {_f(e['relmse_masked'], 4)} |{ev}")
         lines += ["", "Equal time (every image against the ladder's pixel-integral reference):", "",
                   charts.equal_time_markdown(r["equal_time"])]
     if document["sweeps"]:
@@ -485,7 +488,7 @@ def _html(document: dict) -> str:
         floor_margin=f"{metrics.FLOOR_MARGIN_DB:g}",
         data=json.dumps(pages.json_safe(viewer_data)).replace("</", "<\\/"), executor_text=_executor_text(
             document["system"]["executor"]), metric_columns=(("psnr", 2), ("ssim", 4), ("flip", 4), ("hdr_flip", 4),
-                                                             ("relmse", 4)),
+                                                             ("relmse", 4), ("ev_error", 3)),
         **document)
 
 

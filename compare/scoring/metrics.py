@@ -1,4 +1,4 @@
-"""Image metrics of a test image against a reference: PSNR, SSIM, LDR-FLIP, HDR-FLIP and relMSE.
+"""Image metrics of a test image against a reference: PSNR, SSIM, LDR-FLIP, HDR-FLIP, relMSE and the EV error.
 
 Scored images
 -------------
@@ -15,9 +15,17 @@ sRGB-encoded. With it, radiance above 1 (a bright sky, a sun) counts as white in
 different over-exposed values score as equal. :func:`describe_scored_images` names the transform
 that produced a number.
 
-Two metrics see highlights whatever the display:
+Three metrics see highlights whatever the display:
 
 - :func:`relmse` is computed on the *linear* values without clipping;
+- :func:`ev_error` is how many stops (EV) the test image's mean luminance is off the reference's,
+  ``|log2(mean Y_test / mean Y_ref)|`` on the linear, unclipped images (Y: Rec. 709 luminance,
+  :data:`LUMINANCE`). Where a sun's reflection carries most of the light, it measures that
+  reflection's energy: a highlight 10 % too dim moves it by about ``-log2(0.9) = 0.15`` EV whether
+  the highlight has the right shape or not, while the clipped scores see white in both images and
+  HDR-FLIP, already near its maximum on a misplaced highlight, moves by thousandths. It is 0 for
+  two images of equal mean, NaN where the reference's mean is 0, and infinite for a black test
+  image against a lit reference;
 - :func:`hdr_flip` is FLIP's own HDR mode (``flip_evaluator.evaluate(..., "HDR")``, Andersson et al.
   2021) on the linear images: LDR-FLIP at every exposure of a range (tone mapped with FLIP's ACES
   fit), the per-pixel maximum. FLIP picks the range from the *reference*: with ``t = 0.85`` and
@@ -71,14 +79,15 @@ from envmap_core.scene import Display
 from compare.scoring import display as display_transform
 
 __all__ = ["HIGHER_IS_BETTER", "higher_is_better", "better", "noise_floor_psnr", "FLOOR_MARGIN_DB", "at_floor", "SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
-           "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "score", "score_and_flip_map"]
+           "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "LUMINANCE", "ev_error", "score", "score_and_flip_map"]
 __all__ += ["nan_scores", "HdrFlipExposures", "hdr_flip_exposures", "hdr_flip_map", "hdr_flip",
             "describe_scored_images"]
 
 SCORED_IMAGES = "linear RGB clipped to [0, 1], then sRGB-encoded; data_range 1"
 SSIM_BORDER = 5           # px removed from the mask for masked SSIM (the SSIM window's radius)
 RELMSE_EPS = 0.01         # relMSE denominator offset (Rousselle et al. 2011)
-METRIC_NAMES = ("psnr", "ssim", "flip", "hdr_flip", "relmse")
+LUMINANCE = (0.2126, 0.7152, 0.0722)   # Rec. 709 / sRGB luminance of linear RGB (ITU-R BT.709-6, item 3.2)
+METRIC_NAMES = ("psnr", "ssim", "flip", "hdr_flip", "relmse", "ev_error")
 _SSIM_OPTIONS = dict(gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
                      channel_axis=-1, data_range=1.0)   # Wang et al. 2004
 _SSIM_WINDOW = 11         # 2 * int(3.5 * 1.5 + 0.5) + 1: skimage's window for sigma 1.5
@@ -86,8 +95,10 @@ _SSIM_WINDOW = 11         # 2 * int(3.5 * 1.5 + 0.5) + 1: skimage's window for s
 
 # ---------------------------------------------------------------------------- directions
 
-# every metric -> True when a higher score is better (PSNR, SSIM), False when lower is (FLIP, HDR-FLIP, relMSE)
-HIGHER_IS_BETTER = {"psnr": True, "ssim": True, "flip": False, "hdr_flip": False, "relmse": False}
+# every metric -> True when a higher score is better (PSNR, SSIM), False when lower is (FLIP, HDR-FLIP, relMSE,
+# the EV error)
+HIGHER_IS_BETTER = {"psnr": True, "ssim": True, "flip": False, "hdr_flip": False, "relmse": False,
+                    "ev_error": False}
 
 
 def higher_is_better(metric: str) -> bool:
@@ -305,7 +316,7 @@ def hdr_flip_exposures(image_true) -> HdrFlipExposures | None:
     image_true = _check_image(image_true, "image_true")
     if not is_hdr(image_true):
         return None
-    luminance = image_true.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])    # FLIP's, for the guard
+    luminance = image_true.astype(np.float64) @ np.array(LUMINANCE)    # FLIP's weights too, for the guard
     if not np.median(np.maximum(luminance, 0.0)) > 0.0:
         return None
     reference = _hdr_input(image_true)
@@ -377,6 +388,52 @@ def relmse(image_true, image_test, *, mask=None) -> float:
     return float(relative.mean())
 
 
+# ---------------------------------------------------------------------------- the EV error
+
+def _ev_error(mean_true: float, mean_test: float) -> float:
+    if not mean_true > 0.0:
+        return math.nan
+    if not mean_test > 0.0:
+        return math.inf
+    return abs(math.log2(mean_test / mean_true))
+
+
+def _mean_luminance(image: np.ndarray, region: np.ndarray | None) -> float:
+    """Mean Rec. 709 luminance (float64) of linear RGB, negative values counted as 0."""
+    pixels = (image if region is None else image[region]).reshape(-1, 3)
+    return float(np.maximum(pixels.astype(np.float64), 0.0).mean(axis=0) @ np.array(LUMINANCE)) if pixels.size \
+        else math.nan
+
+
+def ev_error(image_true, image_test, *, mask=None) -> float:
+    """How many stops the test image's mean luminance is off the reference's, on *linear, unclipped* values.
+
+    Parameters
+    ----------
+    image_true, image_test : array_like, float [H, W, 3]
+        Linear RGB, reference and test.
+    mask : bool [H, W], optional
+        Average over these pixels only.
+
+    Returns
+    -------
+    float
+        ``|log2(mean Y_test / mean Y_ref)|`` (EV, >= 0), Y the Rec. 709 luminance (:data:`LUMINANCE`) of
+        the values clamped at 0: 0 for equal means, 1 for an image half (or twice) as bright. NaN
+        where the reference's mean is 0 or the mask is empty; ``inf`` for a black test image against
+        a lit reference.
+
+    Notes
+    -----
+    It is blind to *where* the light is (a highlight in the wrong place with the right energy
+    scores 0) and sees *how much* there is, which no clipped score does: read it beside HDR-FLIP.
+    """
+    image_true, image_test, mask = _check_pair(image_true, image_test, mask)
+    if mask is not None and not mask.any():
+        return math.nan
+    return _ev_error(_mean_luminance(image_true, mask), _mean_luminance(image_test, mask))
+
+
 # ---------------------------------------------------------------------------- all of them
 
 def noise_floor_psnr(images, *, mask=None, display: Display | None = None) -> float:
@@ -436,7 +493,7 @@ def score_and_flip_map(image_true, image_test, *, mask, display: Display | None 
     Returns
     -------
     scores : dict
-        ``{"psnr", "ssim", "flip", "hdr_flip", "relmse"}`` and each with ``_masked``, floats. FLIP,
+        ``{"psnr", "ssim", "flip", "hdr_flip", "relmse", "ev_error"}`` and each with ``_masked``, floats. FLIP,
         HDR-FLIP and SSIM maps are computed once each.
     flip_map : np.ndarray, float32 [H, W]
         FLIP's error map (:func:`flip_map`, LDR), for error images.
@@ -459,7 +516,8 @@ def score_and_flip_map(image_true, image_test, *, mask, display: Display | None 
     shape = image_true.shape[:2]
     scores = {"psnr": _psnr(squared), "ssim": _mean(full_ssim[_ssim_region(None, shape)]),
               "flip": _mean(error), "hdr_flip": math.nan if hdr_error is None else _mean(hdr_error),
-              "relmse": _mean(relative)}
+              "relmse": _mean(relative),
+              "ev_error": _ev_error(_mean_luminance(image_true, None), _mean_luminance(image_test, None))}
     if mask is None or not mask.any():
         scores.update(nan_scores(masked_only=True))
         return scores, error
@@ -467,7 +525,8 @@ def score_and_flip_map(image_true, image_test, *, mask, display: Display | None 
     scores.update({"psnr_masked": _psnr(squared[mask]), "ssim_masked": _mean(full_ssim[region]),
                    "flip_masked": _mean(error[mask]),
                    "hdr_flip_masked": math.nan if hdr_error is None else _mean(hdr_error[mask]),
-                   "relmse_masked": _mean(relative[mask])})
+                   "relmse_masked": _mean(relative[mask]),
+                   "ev_error_masked": _ev_error(_mean_luminance(image_true, mask), _mean_luminance(image_test, mask))})
     return scores, error
 
 
