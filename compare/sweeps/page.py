@@ -45,14 +45,16 @@ __all__ = ["write_sweep_report", "summaries", "plot_failure_curve", "breaking_po
            "reference_kinds",
            "sweep_document", "ROW_FIELDS"]
 
-ROW_FIELDS = ("index", "value", "scene_value", "method", "fresnel", "label", "psnr", "ssim", "flip", "relmse",
-              "psnr_masked", "ssim_masked", "flip_masked", "relmse_masked", "failed", "nonfinite",
+ROW_FIELDS = ("index", "value", "scene_value", "method", "fresnel", "label", "psnr", "ssim", "flip", "hdr_flip",
+              "relmse", "ev_error", "psnr_masked", "ssim_masked", "flip_masked", "hdr_flip_masked", "relmse_masked",
+              "ev_error_masked", "failed", "nonfinite",
               "nonfinite_reference", "mask_pixels", "seconds", "reference_integrator",
               "reference_floor_psnr_masked", "at_floor")
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 _MARKERS = ("o", "s", "D", "^", "v", "P", "X", "*")
 _PSNR_SPAN = 50.0    # dB above the threshold where the PSNR axis stops
-_AXIS_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "flip": "FLIP", "relmse": "relMSE"}
+_AXIS_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "flip": "FLIP", "hdr_flip": "HDR-FLIP", "relmse": "relMSE",
+                "ev_error": "EV error (stops)"}
 
 
 # ---------------------------------------------------------------------------- the curve

@@ -17,9 +17,10 @@ A sweep file is TOML (``schema = 1``) in ``scenes/sweeps/``::
     fresnel = ["exact"]                     # optional, only for scenes with refraction
 
     [failure]                               # what counts as broken
-    metric = "psnr"                         # psnr | ssim | flip | relmse
+    metric = "psnr"                         # psnr | ssim | flip | hdr_flip | relmse | ev_error
     masked = true                           # score the object's pixels only
-    threshold = 30.0                        # psnr, ssim: fails below; flip, relmse: fails above
+    threshold = 30.0                        # psnr, ssim: fails below; the others: fails above
+                                            # (hdr_flip: NaN, so failed, where the reference stays below 1)
 
     [groundtruth]                           # the reference (all optional)
     scene = "each"                          # "each": at every point; "base": once, from the base scene
@@ -88,7 +89,7 @@ __all__ = ["SCHEMA", "METRICS", "Failure", "GroundTruth", "RenderSettings", "Swe
            "SweepResult", "breaking_point", "line_label", "PARAMS_PREFIX"]
 
 SCHEMA = 1
-METRICS = ("psnr", "ssim", "flip", "relmse")
+METRICS = ("psnr", "ssim", "flip", "hdr_flip", "relmse", "ev_error")   # hdr_flip: NaN (failed) below 1
 SCALES = ("linear", "log")
 AXES = ("linear", "log", "points")
 MAX_POINTS = 1000
@@ -117,7 +118,7 @@ def known_fresnel_modes() -> tuple[str, ...]:
 class Failure:
     """When a method counts as broken at a point: its ``metric`` is worse than ``threshold``."""
     metric: str = "psnr"        # one of METRICS
-    threshold: float = 30.0     # psnr in dB; ssim, flip, relmse unitless
+    threshold: float = 30.0     # psnr in dB; ev_error in EV; ssim, flip, hdr_flip, relmse unitless
     masked: bool = True         # score the object's pixels (the renderer's mask) only
 
     @property
@@ -614,10 +615,10 @@ def _failure(table: dict, where: KeyPath) -> Failure:
     metric = choice(table.get("metric", Failure.metric), METRICS, where / "metric")
     masked = boolean(table.get("masked", Failure.masked), where / "masked")
     threshold = float(_number(table["threshold"], where / "threshold"))
-    if metric in ("ssim", "flip") and not 0 <= threshold <= 1:
+    if metric in ("ssim", "flip", "hdr_flip") and not 0 <= threshold <= 1:
         (where / "threshold").fail(f"a {metric} threshold must be in [0, 1], got {threshold:g}")
-    if metric == "relmse" and threshold < 0:
-        (where / "threshold").fail(f"a relmse threshold must be >= 0, got {threshold:g}")
+    if metric in ("relmse", "ev_error") and threshold < 0:
+        (where / "threshold").fail(f"a {metric} threshold must be >= 0, got {threshold:g}")
     return Failure(metric=metric, threshold=threshold, masked=masked)
 
 
