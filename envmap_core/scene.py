@@ -331,10 +331,10 @@ class Display:
         return self == Display()
 
 
-# the scores a claim may name (compare.scoring.metrics: whole image and inside the object mask); for FLIP,
-# HDR-FLIP and relMSE lower is better
+# the scores a claim may name (compare.scoring.metrics: whole image and inside the object mask; a test pins
+# the two lists equal); for FLIP, HDR-FLIP, relMSE and the EV error lower is better
 EXPECT_METRICS = ("psnr", "psnr_masked", "ssim", "ssim_masked", "flip", "flip_masked", "hdr_flip", "hdr_flip_masked",
-                  "relmse", "relmse_masked")
+                  "relmse", "relmse_masked", "ev_error", "ev_error_masked")
 EXPECT_TRUTHS = ("all", "two_transmissions")     # the reference a claim is scored against
 
 

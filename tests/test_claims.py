@@ -93,6 +93,21 @@ def test04_a_claim_names_the_renderers_fresnel_modes():
         _scene(TINY % "glass" + claim % "fresnl")
 
 
+def test04b_a_claim_may_name_every_score_the_metrics_compute():
+    """Independent: the scores' own dict (compare.scoring.metrics.score on two small images). Bug caught:
+    the scene loader's list missing a score the metrics module added (a claim on it refused), or
+    naming one it no longer computes (a claim that can never be measured)."""
+    import numpy as np
+    from compare.scoring import metrics
+    from envmap_core.scene import EXPECT_METRICS
+    image = np.full((16, 16, 3), 0.5, np.float32)
+    computed = metrics.score(image, image * 0.9, mask=np.ones((16, 16), bool))
+    assert set(EXPECT_METRICS) == set(computed)
+    claim = '\n[[expect]]\nmethod = "a"\nmetric = "%s"\nat_most = 1\n'
+    for name in EXPECT_METRICS:
+        assert _scene(TINY % "mirror" + claim % name).expect[0].metric == name
+
+
 def test05_every_shipped_claim_is_measured_by_the_report(tmp_path):
     """Every ``[[expect]]`` of the shipped scenes names registered methods that the report measures
     on that scene, in the Fresnel modes it names (compared with: the report's own case enumeration,

@@ -78,13 +78,18 @@ async function sceneFor(job) {
 }
 
 // three's dynamic reflection probe: a CubeCamera at the object's centre captures the scene without
-// the object (other objects and the environment), PMREM-filtered, as the object's envMap.
-const probes = new Map();         // mesh uuid -> {camera, target, pmremTarget}
+// the object (other objects and the environment), PMREM-filtered, as the object's envMap. A static
+// scene is captured once (as our own probe methods bake theirs in prepare): the first frame of a
+// scene and probe size captures, the frames after it reuse the capture. Returns the seconds it took.
+const probes = new Map();         // mesh uuid -> {camera, target, pmremTarget, size}
 function captureProbes(scene, root, size) {
+    const start = performance.now();
     root.traverse(node => {
         if (!node.isMesh || node.userData.envmapKind !== "mirror") return;
         let probe = probes.get(node.uuid);
+        if (probe && probe.size === size) return;                  // captured: the scene is static
         if (!probe || probe.size !== size) {
+            if (probe) { probe.target.dispose(); if (probe.pmremTarget) probe.pmremTarget.dispose(); }
             const target = new THREE.WebGLCubeRenderTarget(size, { type: THREE.FloatType, generateMipmaps: false });
             probe = { size, target, camera: new THREE.CubeCamera(0.001, 1e4, target), pmremTarget: null };
             probes.set(node.uuid, probe);
@@ -98,6 +103,7 @@ function captureProbes(scene, root, size) {
         node.material.envMap = probe.pmremTarget.texture;
         node.material.needsUpdate = true;
     });
+    return since(start);
 }
 
 let target = null;
@@ -119,7 +125,7 @@ window.envmapRender = async job => {
     camera.up.fromArray(c.up);
     camera.lookAt(new THREE.Vector3().fromArray(c.target));
     camera.updateMatrixWorld();
-    if (job.technique === "probe") captureProbes(scene, root, job.params.probe_size);
+    if (job.technique === "probe") timing.capture_s = captureProbes(scene, root, job.params.probe_size);
     if (!target || target.width !== job.width || target.height !== job.height) {
         if (target) target.dispose();
         target = new THREE.WebGLRenderTarget(job.width, job.height, {
