@@ -550,6 +550,8 @@ def _cmd_report(args) -> int:
         print(f"envmap-compare: false claim: {line}", file=sys.stderr)
     print(f"report: {outcome.index}" + (f" ({len(outcome.failed)} cases failed)" if outcome.failed else "")
           + (f" ({len(outcome.false_claims)} claims false)" if outcome.false_claims else ""))
+    if outcome.profile is not None:
+        print(outcome.profile.line(), file=sys.stderr)
     return outcome.strict_exit_code() if args.strict else outcome.exit_code
 
 

@@ -6,9 +6,11 @@ the engine for the report's cases (:func:`compare.engine.plans.report_cases`) an
 (:func:`compare.sweeps.sweep.sweep_cases`), runs them all in one :func:`compare.engine.run.run_parts`
 (so that a parallel executor keeps every worker busy), then hands each part's results to its
 presenter: :func:`compare.sweeps.page.write_sweep_report` for ``sweeps/`` and
-:func:`compare.report.write.write_pages` for the page. :func:`run_sweeps` is the same run for
-sweeps only (the ``sweep`` command). It is the only module that knows both the report and the
-sweeps.
+:func:`compare.report.write.write_pages` for the page. A :class:`compare.engine.profile.Recorder`
+follows the whole report (the engine's stages, the sweeps' pages, the report's pages), by phase and
+by scene or sweep; its profile is in the page, ``metrics.json`` and the outcome. :func:`run_sweeps`
+is the same run for sweeps only (the ``sweep`` command). It is the only module that knows both the
+report and the sweeps.
 
 Layout of ``out_dir``: see :mod:`compare.report.write`; the sweeps' page and files are in ``sweeps/``.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import os
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -26,6 +29,7 @@ from envmap_core.scene import Scene
 from compare import engine, report
 from compare.engine import plans, timing
 from compare.engine.executors import Executor
+from compare.engine.profile import Part, Recorder
 from compare.engine.progress import progress_bar
 from compare.engine.selection import FULL, ReportSettings, load_scenes
 from compare.errors import InputError
@@ -44,12 +48,20 @@ class SweepsOutcome:
     failed: tuple[str, ...]
 
 
-def _run(parts, *, executor, renderers, use_cache, cache_dir, timing_policy, progress):
+def _run(parts, *, executor, renderers, use_cache, cache_dir, timing_policy, progress, recorder=None):
     """Every part's cases in one engine run, with a progress bar; each part's results back."""
     everything = [c for part in parts for c in part]
     with progress_bar(everything, show=progress) as advance:
         return engine.run_parts(parts, executor=executor, renderers=renderers, use_cache=use_cache,
-                                cache_dir=cache_dir, timing=timing_policy, progress=advance)
+                                cache_dir=cache_dir, timing=timing_policy, progress=advance, recorder=recorder)
+
+
+def _recorder(scenes, report_cases, sweeps, sweep_groups, started: float) -> Recorder:
+    """The report's recorder: a report case is for its scene (its tag's), a sweep case for its sweep."""
+    parts = {c.id: Part("scene", c.tag[1]) for c in report_cases}
+    parts.update((c.id, Part("sweep", s.name)) for s, group in zip(sweeps, sweep_groups) for c in group)
+    order = [Part("scene", s.name) for s in scenes] + [Part("sweep", s.name) for s in sweeps]
+    return Recorder(lambda case: parts.get(case.id), parts=order, started=started)
 
 
 def _failed(parts) -> tuple[str, ...]:
@@ -112,8 +124,9 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     -------
     ReportOutcome
         ``index`` (the page), ``failed`` (the one-line errors of cases that failed twice; the
-        rest of the report is written all the same) and ``false_claims`` (the scenes' claims that
-        did not hold, one line each).
+        rest of the report is written all the same), ``false_claims`` (the scenes' claims that
+        did not hold, one line each) and ``profile`` (where the wall time went,
+        :class:`compare.engine.profile.Profile`, from this call's start to the last pages).
 
     Raises
     ------
@@ -124,6 +137,7 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
         For an invalid sweep file (all are loaded, every point validated, before anything is
         rendered or written), two scenes or sweeps of one name, or when ``out_dir`` cannot be created.
     """
+    clock = time.perf_counter()          # the profile's start
     if settings.frames < timing.MIN_FRAMES:
         raise InputError(f"frames must be >= {timing.MIN_FRAMES}, got {settings.frames}")
     settings, notes = _available(settings)
@@ -132,18 +146,26 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     sweeps = sweep.load_sweeps(sweep_paths)
     out_dir = report.prepare_folder(out_dir)
     groups = [plans.report_cases(loaded, settings)] + [sweep.sweep_cases(s, quick=settings.quick) for s in sweeps]
+    recorder = _recorder(loaded, groups[0], sweeps, groups[1:], clock)
     started = datetime.datetime.now(datetime.timezone.utc)
     parts = _run(groups, executor=executor, renderers=renderers, use_cache=use_cache, cache_dir=cache_dir,
-                 timing_policy=settings.timing, progress=progress)
+                 timing_policy=settings.timing, progress=progress, recorder=recorder)
     executor_info = {"kind": "serial", "workers": 1} if executor is None else executor.describe()
     if executor is not None:
         executor_info["peak_memory_bytes"] = executor.peak_memory()
-    sweep_results = [sweep.sweep_result(s, part, quick=settings.quick) for s, part in zip(sweeps, parts[1:])]
-    if sweep_results:
-        sweep_report.write_sweep_report(sweep_results, out_dir / "sweeps", report_link="../index.html")
+    sweep_results, summaries = [], []
+    if sweeps:
+        with recorder.stage("sweep pages"):
+            for s, part in zip(sweeps, parts[1:]):
+                with recorder.timed("images and pages", [Part("sweep", s.name)]):
+                    sweep_results.append(sweep.sweep_result(s, part, quick=settings.quick))
+            # one page for all: its time split equally among the sweeps
+            with recorder.timed("images and pages", [Part("sweep", s.name) for s in sweeps]):
+                sweep_report.write_sweep_report(sweep_results, out_dir / "sweeps", report_link="../index.html")
+                summaries = sweep_report.summaries(sweep_results)
     return report.write_pages(loaded, parts[0], out_dir, settings=settings, started=started,
-                              executor=executor_info, sweeps=sweep_report.summaries(sweep_results),
-                              failed=list(_failed(parts)), notes=notes)
+                              executor=executor_info, sweeps=summaries,
+                              failed=list(_failed(parts)), notes=notes, recorder=recorder)
 
 
 def _available(settings: ReportSettings) -> tuple[ReportSettings, list[str]]:

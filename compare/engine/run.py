@@ -20,6 +20,10 @@ Pipeline
    ``exclusive=True``: nothing else of the run is running then), unless the run's timing policy is
    ``"shared"``; a result's ``timing["exclusive"]`` says which.
 
+Each stage is measured in the parent and each task reports its own seconds by phase (a reference's
+render and its floor, a case's image and its scores) to the run's
+:class:`~compare.engine.profile.Recorder`, which adds them up into a wall-time profile.
+
 A case that raises is run once more; a case that fails twice (or whose worker died twice) comes
 back with ``error`` set to a one-line message and no image, and the run goes on.
 
@@ -56,6 +60,7 @@ from compare.engine import timing as frame_timing
 from compare.engine.cases import (Case, CaseResult, GridReference, ImageCase, MethodCase, PathCase, PathReference,
                                   PixelIntegral, Reference)
 from compare.engine.executors import Executor, SerialExecutor, TaskFailure
+from compare.engine.profile import Recorder, case_phase, reference_phase
 from compare.scoring import metrics
 from compare.truth import cache, groundtruth
 
@@ -64,6 +69,7 @@ __all__ = ["GridReference", "PixelIntegral", "PathReference", "Reference", "Meth
            "TIMING_POLICIES"]
 
 TIMING_POLICIES = ("exclusive", "shared")
+WORK_KEY = "work_s"    # a reference renderer's info: seconds of its parts counted apart (the engine takes it out)
 WARMUP_SEED = 4093     # the untimed warm-up render of a path case (no ladder uses seeds this high)
 
 
@@ -80,6 +86,9 @@ class Renderers:
         ``image`` (float32 [H, W, 3]) and ``mask`` (bool [H, W]), and optionally
         ``prepared(method_spec)`` (the method's prepare, timed apart when present);
     reference(reference, use_cache, cache_dir) -> (image float32 [H, W, 3], mask bool [H, W], info dict);
+        ``info["work_s"]``, optional, holds seconds of its render counted apart by phase
+        (:mod:`compare.engine.profile`: ``{"floors": s}``, the default's second render at twice the
+        grid); the engine takes it out of the info;
     path(scene, spp, seed) -> image float32 [H, W, 3].
     The Mitsuba variant a run used is in each reference's ``info["variant"]``.
     """
@@ -137,10 +146,12 @@ def _reference(reference: Reference, use_cache: bool, cache_dir: str | None):
     if isinstance(reference, PixelIntegral):
         info["noise_floor_psnr"] = metrics.noise_floor_psnr(images, mask=mask, display=reference.scene.display)
     elif reference.floor and 2 * reference.ss <= groundtruth.MAX_SS:
+        start = time.perf_counter()
         finer = cached(**dict(grid, ss=2 * reference.ss))
         info.update(noise_floor_psnr=metrics.psnr(finer.image, image, mask=mask, display=reference.scene.display),
                     floor=f"its distance to the same integrator at {2 * reference.ss}x{2 * reference.ss}",
                     cached=info["cached"] and finer.hit, seconds=info["seconds"] + finer.seconds)
+        info[WORK_KEY] = {"floors": time.perf_counter() - start}
     return image, mask, info
 
 
@@ -148,7 +159,9 @@ def render_reference(reference: Reference, *, use_cache: bool = True,
                      cache_dir: str | os.PathLike | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """One reference as :func:`run_cases` renders it: (image float32 [H, W, 3], object mask bool [H, W],
     info dict with its identity and, where measured, ``noise_floor_psnr``, its own error)."""
-    return _reference(reference, use_cache, None if cache_dir is None else str(cache_dir))
+    image, mask, info = _reference(reference, use_cache, None if cache_dir is None else str(cache_dir))
+    info.pop(WORK_KEY, None)
+    return image, mask, info
 
 
 def _path(scene: Scene, spp: int, seed: int):
@@ -164,12 +177,19 @@ def default_renderers() -> Renderers:
 # ---------------------------------------------------------------------------- tasks (run on workers)
 
 def _reference_task(reference: Reference, renderers: Renderers, use_cache: bool, cache_dir: str | None):
+    """Render ``reference``: (image, mask, info, seconds by phase of :mod:`compare.engine.profile`)."""
+    start = time.perf_counter()
     image, mask, info = renderers.reference(reference, use_cache, cache_dir)
     image = np.asarray(image, np.float32)
+    rendered = time.perf_counter()
+    info = dict(info)
+    own = dict(info.pop(WORK_KEY, None) or {})
     # the HDR-FLIP exposure range, once, from the reference alone: every image scored against it shares it
     exposures = metrics.hdr_flip_exposures(image) if np.isfinite(image).all() else None
     info = {**info, "hdr_flip_exposures": None if exposures is None else exposures.to_dict()}
-    return image, np.asarray(mask, bool), info
+    work = {reference_phase(reference): rendered - start - sum(own.values()), **own,
+            "metrics": time.perf_counter() - rendered}
+    return image, np.asarray(mask, bool), info, work
 
 
 def _exposures(info: dict) -> metrics.HdrFlipExposures | None:
@@ -180,7 +200,9 @@ def _exposures(info: dict) -> metrics.HdrFlipExposures | None:
 
 def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarray, renderers: Renderers,
                exclusive: bool, exposures: metrics.HdrFlipExposures | None = None) -> dict:
-    """Render, time and score one case; plain data back (never drjit objects)."""
+    """Render, time and score one case; plain data back (never drjit objects), with ``work``: its seconds
+    by phase (:mod:`compare.engine.profile`: making the image, then scoring it)."""
+    began = time.perf_counter()
     timing: dict[str, Any] = {}
     if isinstance(case, MethodCase):
         start = time.perf_counter()
@@ -222,6 +244,7 @@ def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarr
         if case.timed:
             timing = {"seconds": time.perf_counter() - mark, "exclusive": exclusive}
         mask = reference_mask
+    rendered = time.perf_counter()
     bad_test = int(image.size - np.count_nonzero(np.isfinite(image)))
     bad_true = int(reference_image.size - np.count_nonzero(np.isfinite(reference_image)))
     flip = None
@@ -232,15 +255,17 @@ def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarr
         scores, error = metrics.score_and_flip_map(reference_image, image, mask=mask, display=case.scene.display,
                                                    hdr_exposures=exposures)
         flip = error if case.flip_map else None
+    work = {case_phase(case): rendered - began}
+    work["metrics"] = work.get("metrics", 0.0) + time.perf_counter() - rendered
     return {"image": image, "mask": mask, "scores": scores, "timing": timing, "nonfinite": bad_test,
-            "nonfinite_reference": bad_true, "flip": flip}
+            "nonfinite_reference": bad_true, "flip": flip, "work": work}
 
 
 # ---------------------------------------------------------------------------- the run
 
 def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, renderers: Renderers | None = None,
               use_cache: bool = True, cache_dir: str | os.PathLike | None = None, timing: str = "exclusive",
-              progress: Callable[[str], None] | None = None) -> list[CaseResult]:
+              progress: Callable[[str], None] | None = None, recorder: Recorder | None = None) -> list[CaseResult]:
     """Run ``cases``: references first, then the untimed cases, then the timed ones.
 
     Parameters
@@ -261,6 +286,9 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
         ``shared``: side by side (timings measured under load, marked so).
     progress : callable, optional
         Called with a short description after each reference and case.
+    recorder : Recorder, optional
+        Gets the run's three stages (``references``, ``untimed cases``, ``timed cases``) and the seconds
+        each task spent by phase (:mod:`compare.engine.profile`; a reference's for every part that uses it).
 
     Returns
     -------
@@ -275,18 +303,27 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
     renderers = renderers or default_renderers()
     folder = str(Path(cache.cache_dir(cache_dir)).resolve())
     advance = progress or (lambda what: None)
+    recorder = recorder or Recorder()
 
     # 1. every distinct reference, once
     references: dict[tuple, Reference] = {}
+    users: dict[tuple, list[Case]] = {}
     for case in cases:
         references.setdefault(case.reference.key, case.reference)
+        users.setdefault(case.reference.key, []).append(case)
     ref_keys = list(references)
     ref_out: dict[tuple, Any] = {}
-    for index, outcome in executor.map(_reference_task, [(references[k], renderers, use_cache, folder)
-                                                          for k in ref_keys],
-                                       labels=[f"reference {references[k].scene.name}" for k in ref_keys]):
-        ref_out[ref_keys[index]] = outcome
-        advance(f"reference {references[ref_keys[index]].scene.name}")
+    with recorder.stage("references"):
+        for index, outcome in executor.map(_reference_task, [(references[k], renderers, use_cache, folder)
+                                                              for k in ref_keys],
+                                           labels=[f"reference {references[k].scene.name}" for k in ref_keys]):
+            key = ref_keys[index]
+            if not isinstance(outcome, TaskFailure):
+                image, mask, info, work = outcome
+                outcome = (image, mask, info)
+                recorder.add_cases(work, users[key])
+            ref_out[key] = outcome
+            advance(f"reference {references[key].scene.name}")
 
     # 2. untimed cases side by side, 3. timed cases alone (or side by side, marked)
     results: dict[str, CaseResult] = {}
@@ -303,16 +340,18 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
             image_true, mask_true, info = ref
             runnable.append(case)
             args.append((case, image_true, mask_true, renderers, exclusive, _exposures(info)))
-        for index, outcome in executor.map(_case_task, args, labels=[c.id for c in runnable],
-                                           exclusive=exclusive):
-            case = runnable[index]
-            image_true, _, info = ref_out[case.reference.key]
-            if isinstance(outcome, TaskFailure):
-                results[case.id] = CaseResult(case, reference=info, error=outcome.message, attempts=outcome.attempts,
-                                              reference_image=image_true)
-            else:
-                results[case.id] = CaseResult(case, reference=info, reference_image=image_true, **outcome)
-            advance(case.id)
+        with recorder.stage("timed cases" if timed else "untimed cases"):
+            for index, outcome in executor.map(_case_task, args, labels=[c.id for c in runnable],
+                                               exclusive=exclusive):
+                case = runnable[index]
+                image_true, _, info = ref_out[case.reference.key]
+                if isinstance(outcome, TaskFailure):
+                    results[case.id] = CaseResult(case, reference=info, error=outcome.message,
+                                                  attempts=outcome.attempts, reference_image=image_true)
+                else:
+                    recorder.add_cases(outcome.pop("work"), [case])
+                    results[case.id] = CaseResult(case, reference=info, reference_image=image_true, **outcome)
+                advance(case.id)
     return [results[c.id] for c in cases]
 
 

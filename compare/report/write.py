@@ -9,7 +9,9 @@ method x Fresnel mode) and ``summary.md``. A method's ``timing`` in ``metrics.js
 prepare (``prepare_s``), cold first frame (``cold_s``) and warm frames apart. The sweeps' results,
 when given (:func:`compare.sweeps.page.summaries`), are shown in the page's own "Stability sweeps"
 section, in ``metrics.json`` (key ``sweeps``) and in ``summary.md``; their own page is
-:func:`compare.sweeps.page.write_sweep_report`'s, in ``sweeps/``.
+:func:`compare.sweeps.page.write_sweep_report`'s, in ``sweeps/``. Where the run's wall time went
+(:class:`compare.engine.profile.Profile`: by phase and by scene or sweep) is in the page's system
+section, in ``metrics.json`` (``system.profile``) and in ``summary.md``.
 
 Layout of ``out_dir``::
 
@@ -55,6 +57,7 @@ from compare import engine, pages
 from compare.engine import timing
 from compare.engine.cases import MethodCase, PathCase
 from compare.engine.plans import TWO_TRANSMISSIONS
+from compare.engine.profile import Part, Profile, Recorder
 from compare.engine.selection import FULL, QUICK, ReportSettings, scene_has_glass, variant_slug
 from compare.errors import InputError
 from compare.report import charts, claims
@@ -236,43 +239,61 @@ def prepare_folder(out_dir: str | os.PathLike) -> Path:
 def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], out_dir: str | os.PathLike, *,
                 settings: ReportSettings, started: datetime.datetime, executor: dict[str, Any],
                 sweeps: Sequence[dict[str, Any]] = (), failed: Sequence[str] = (),
-                notes: Sequence[str] = ()) -> "ReportOutcome":
+                notes: Sequence[str] = (), recorder: Recorder | None = None) -> "ReportOutcome":
     """Write the report of ``scenes`` from the engine's ``results`` of :func:`compare.engine.plans.report_cases`.
 
     Per scene its images, error maps and charts; then the summary chart, ``index.html``,
     ``metrics.json``, ``metrics.csv`` and ``summary.md``. ``sweeps`` are sweep summaries
     (:func:`compare.sweeps.page.summaries`) shown in the page's "Stability sweeps" section;
     ``failed`` the one-line errors of every case of the run that failed (scenes' and sweeps');
-    ``notes`` one-line remarks shown at the top (e.g. engines unavailable on this machine).
+    ``notes`` one-line remarks shown at the top (e.g. engines unavailable on this machine);
+    ``recorder`` the run's (:class:`compare.engine.profile.Recorder`; default: one started here, so
+    the profile covers these pages alone), which gets this stage (``report pages``: each scene's images,
+    error maps and charts for its scene, the rest report-wide) and gives the profile written: from its
+    start to here, less the writing of the files that hold it (``metrics.json``, ``summary.md``,
+    ``index.html``).
     """
+    recorder = recorder or Recorder()
     out_dir = prepare_folder(out_dir)
     by_scene: dict[str, list] = {}
     for result in results:
         by_scene.setdefault(result.case.tag[1], []).append(result)
-    scene_entries = [_present_scene(scene, by_scene.get(scene.name, []), out_dir, settings) for scene in scenes]
-    charts.plot_summary(out_dir / "charts" / "summary",
-                        {r["name"]: (_against_pixel([e for e in r["methods"] if not timing.emulated(e["timing"])]),
-                                     _rungs(r)) for r in scene_entries})
+    with recorder.stage("report pages"):
+        scene_entries = []
+        for scene in scenes:
+            with recorder.timed("images and pages", [Part("scene", scene.name)]):
+                scene_entries.append(_present_scene(scene, by_scene.get(scene.name, []), out_dir, settings))
+        with recorder.timed("images and pages"):
+            charts.plot_summary(out_dir / "charts" / "summary",
+                                {r["name"]: (_against_pixel([e for e in r["methods"]
+                                                             if not timing.emulated(e["timing"])]), _rungs(r))
+                                 for r in scene_entries})
+            system, checks = _system(results, executor, settings), _checks(scenes, scene_entries)
+            table = _csv(scene_entries)
+    profile = recorder.profile()
+    system["profile"] = profile.to_dict()
     document = {"schema": REPORT_SCHEMA, "generated": started.isoformat(timespec="seconds"),
                 "seconds": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
                 "settings": settings.to_dict(), "scored_images": metrics.SCORED_IMAGES,
-                "system": _system(results, executor, settings), "checks": _checks(scenes, scene_entries),
+                "system": system, "checks": checks,
                 "scenes": scene_entries, "sweeps": list(sweeps), "failed": list(failed), "notes": list(notes)}
     _write_text(out_dir / "metrics.json", json.dumps(pages.json_safe(document), indent=1, allow_nan=False) + "\n")
-    _write_text(out_dir / "metrics.csv", _csv(scene_entries))
+    _write_text(out_dir / "metrics.csv", table)
     _write_text(out_dir / "summary.md", _summary_markdown(document))
     _write_text(out_dir / "index.html", _html(document))
     false_claims = tuple(f"{c['claim']}: {c['measured']}" for c in document["checks"] if c["holds"] is False)
-    return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims)
+    return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims, profile)
 
 
 @dataclass(frozen=True)
 class ReportOutcome:
-    """Where the report is, which cases failed (one line each: ``case id: error``) and which of the
-    scenes' claims were false (one line each: the claim and its numbers)."""
+    """Where the report is, which cases failed (one line each: ``case id: error``), which of the
+    scenes' claims were false (one line each: the claim and its numbers) and where the wall time
+    went (:class:`compare.engine.profile.Profile`; None where nothing measured it)."""
     index: Path
     failed: tuple[str, ...] = ()
     false_claims: tuple[str, ...] = ()
+    profile: Profile | None = None
 
     @property
     def exit_code(self) -> int:
@@ -412,7 +433,7 @@ def _summary_markdown(document: dict) -> str:
              f"(SSIM: mask eroded by {metrics.SSIM_BORDER} px). Times: warm median of {settings['frames']} frames "
              f"at {settings['ss']}x{settings['ss']} sub-pixel samples on a prepared renderer (set-up, the method's "
              f"prepare and the cold first frame after it listed apart). Executor: {_executor_text(system['executor'])}; timings "
-             f"{system['timings']}.", ""]
+             f"{system['timings']}.", "", f"Wall time: {system['profile']['summary']}.", ""]
     lines += [f"Note: {note}" for note in document.get("notes", [])] + ([""] if document.get("notes") else [])
     engines = sorted({e["label"] for r in document["scenes"] for e in r["methods"] if e.get("engine")})
     if engines:
@@ -483,10 +504,22 @@ def _html(document: dict) -> str:
         "compare.report", "report.html", title=title, script=pages.viewer_script(), ssim_border=metrics.SSIM_BORDER,
         linear_scenes=linear_scenes,
         floor_margin=f"{metrics.FLOOR_MARGIN_DB:g}",
-        data=json.dumps(pages.json_safe(viewer_data)).replace("</", "<\\/"), executor_text=_executor_text(
+        data=json.dumps(pages.json_safe(viewer_data)).replace("</", "<\\/"), profile=_profile_rows(document["system"]["profile"]),
+        executor_text=_executor_text(
             document["system"]["executor"]), metric_columns=(("psnr", 2), ("ssim", 4), ("flip", 4), ("hdr_flip", 4),
                                                              ("relmse", 4)),
         **document)
+
+
+def _profile_rows(profile: dict) -> dict[str, list[tuple[str, float, float, str]]]:
+    """The system section's wall-time tables: (name, seconds, share of the total in %, detail) of each
+    phase that took time (``other`` always; the sweeps' detail their own phases) and of each part."""
+    total = profile["total_s"] or 1.0
+    detail = ", ".join(f"{phase} {seconds:.1f}" for phase, seconds in profile["sweep_phases"].items() if seconds > 0)
+    phases = [(phase, seconds, 100 * seconds / total, detail if phase == "sweeps" else "")
+              for phase, seconds in profile["phases"].items() if seconds > 0 or phase == "other"]
+    parts = [(part, seconds, 100 * seconds / total, "") for part, seconds in profile["by_part"].items()]
+    return {"phases": phases, "parts": parts}
 
 
 def _linear_keys(items: list[dict], linear: bool) -> list[dict]:
