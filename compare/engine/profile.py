@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-from compare.engine.cases import Case, GridReference, ImageCase, MethodCase, PathCase, PixelIntegral, Reference
+from compare.engine.cases import Case, GridReference, MethodCase, PathCase, PixelIntegral, Reference
 
 __all__ = ["PHASES", "REFERENCE_PHASES", "Part", "Profile", "Recorder", "reference_phase", "case_phase"]
 
