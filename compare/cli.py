@@ -28,6 +28,7 @@ Exit codes
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -530,6 +531,12 @@ def _cmd_groundtruth(args) -> int:
     return 0
 
 
+def _in_ci() -> bool:
+    """True under continuous integration (``CI`` set to true, 1 or yes, as CI services set it): there a
+    method that cannot run (the web engines without Chromium) fails the report instead of a note."""
+    return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
 def _cmd_report(args) -> int:
     import dataclasses
     from compare import study
@@ -543,7 +550,8 @@ def _cmd_report(args) -> int:
         sweeps = selection.sweep_files(args.sweeps or (), sweeps_dir=REPO_SCENES / "sweeps")
     with _executor(args) as executor:
         outcome = study.write_report(scenes, args.out, settings=settings, use_cache=not args.no_cache,
-                                      cache_dir=_cache_dir(args), sweep_paths=sweeps, executor=executor)   # all validated before rendering
+                                      cache_dir=_cache_dir(args), sweep_paths=sweeps, executor=executor,
+                                      require_every_method=_in_ci())   # all validated before rendering
     for line in outcome.failed:
         print(f"envmap-compare: failed: {line}", file=sys.stderr)
     for line in outcome.false_claims:
@@ -582,8 +590,9 @@ def _cmd_check(args) -> int:
             thresholds = calibration.calibrate(quick=args.quick, scene_paths=args.scenes or None,
                                                scenes_dir=REPO_SCENES, executor=executor, methods=methods or None,
                                                use_cache=not args.no_cache, cache_dir=_cache_dir(args))
-        if args.scenes and Path(path).is_file():     # restricted: the other scenes' entries stay as they are
-            thresholds = calibration.merge_scenes(baseline.load_thresholds(path), thresholds)
+        if (args.scenes or methods) and Path(path).is_file():   # restricted: the other entries stay as they are
+            thresholds = calibration.merge_scenes(baseline.load_thresholds(path), thresholds,
+                                                  methods=[m.label for m in methods] or None)
         baseline.write_thresholds(thresholds, path)
         sys.stdout.write(calibration.format_calibration(thresholds))
         print(f"wrote {path}")

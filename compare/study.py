@@ -31,7 +31,7 @@ from compare.engine import plans, timing
 from compare.engine.executors import Executor
 from compare.engine.profile import Part, Recorder
 from compare.engine.progress import progress_bar
-from compare.engine.selection import FULL, ReportSettings, load_scenes
+from compare.engine.selection import FULL, ReportSettings, available_methods, load_scenes
 from compare.errors import InputError
 from compare.report import claims
 from compare.sweeps import sweep
@@ -92,7 +92,8 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
                  settings: ReportSettings = FULL, use_cache: bool = True, cache_dir: str | os.PathLike | None = None,
                  executor: Executor | None = None,
                  renderers: engine.Renderers | None = None, progress: bool | None = None,
-                 sweep_paths: Sequence[str | os.PathLike | sweep.Sweep] = ()) -> report.ReportOutcome:
+                 sweep_paths: Sequence[str | os.PathLike | sweep.Sweep] = (),
+                 require_every_method: bool = False) -> report.ReportOutcome:
     """Write the report of ``scenes`` (and ``sweep_paths``) into ``out_dir``.
 
     Parameters
@@ -119,6 +120,11 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     sweep_paths : sequence of path or Sweep
         Sweep files (see :func:`compare.engine.selection.sweep_files`), run with their ``[quick]`` settings
         when ``settings.quick``; written into ``out_dir / "sweeps"``.
+    require_every_method : bool
+        A method that cannot run on this machine (the web engines without Chromium or their npm
+        packages, :func:`compare.engine.selection.available_methods`) stops the run (InputError)
+        instead of being left out with a note at the top of the page (the command line sets it in
+        CI, ``CI=true``).
 
     Returns
     -------
@@ -135,12 +141,16 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
         (``[[expect]]``) naming a method that is not registered.
     InputError
         For an invalid sweep file (all are loaded, every point validated, before anything is
-        rendered or written), two scenes or sweeps of one name, or when ``out_dir`` cannot be created.
+        rendered or written), two scenes or sweeps of one name, when ``out_dir`` cannot be created,
+        or with ``require_every_method`` when a method cannot run here.
     """
     clock = time.perf_counter()          # the profile's start
     if settings.frames < timing.MIN_FRAMES:
         raise InputError(f"frames must be >= {timing.MIN_FRAMES}, got {settings.frames}")
-    settings, notes = _available(settings)
+    kept, notes = available_methods(settings.chosen_methods())
+    if notes and require_every_method:
+        raise InputError(f"{notes[0]} (every method is required here)")
+    settings = dataclasses.replace(settings, methods=kept)
     loaded = load_scenes(scenes, settings.width)
     claims.check_method_names(loaded)      # a claim naming an unknown method stops here, before rendering
     sweeps = sweep.load_sweeps(sweep_paths)
@@ -166,19 +176,3 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     return report.write_pages(loaded, parts[0], out_dir, settings=settings, started=started,
                               executor=executor_info, sweeps=summaries,
                               failed=list(_failed(parts)), notes=notes, recorder=recorder)
-
-
-def _available(settings: ReportSettings) -> tuple[ReportSettings, list[str]]:
-    """``settings`` without the methods that cannot run on this machine (their ``unavailable`` hook: the
-    web engines without Chromium or their npm packages), and one line saying which and why."""
-    chosen = settings.chosen_methods()
-    missing: dict[str, list[str]] = {}
-    for method in chosen:
-        reason = method.method.why_unavailable()
-        if reason is not None:
-            missing.setdefault(reason, []).append(method.name)
-    if not missing:
-        return settings, []
-    kept = tuple(m for m in chosen if m.method.why_unavailable() is None)
-    notes = [f"engines unavailable ({', '.join(names)}): {reason}" for reason, names in missing.items()]
-    return dataclasses.replace(settings, methods=kept), notes

@@ -475,3 +475,24 @@ def test23_hdr_flip_levels_and_a_restricted_update(rng):
     assert merged.entry(GLASS) == old.entry(GLASS) and merged.entry(MIRROR) == old.entry(MIRROR)
     with pytest.raises(InputError, match="other settings"):
         calibration.merge_scenes(old, dataclasses.replace(update, settings=dataclasses.replace(SETTINGS, width=64)))
+
+
+def test24_an_update_of_some_methods_keeps_the_other_methods_entries(rng):
+    """Independent: the entries written by hand. ``check --update --method M`` (merge with ``methods``)
+    replaces M's entries on the scenes it measured and keeps every other method's there and every
+    entry elsewhere. Bug caught: a restricted update by method that rewrites the whole file with M's
+    entries alone (what the command did before), or drops the other methods of M's scenes."""
+    old = _thresholds(rng)
+    engine = CaseKey("flat_mirror", "three_standard")
+    update = calibration.thresholds_from_samples(
+        {engine: {"psnr_masked": [15.4], "ssim_masked": [0.5], "flip_masked": [0.32]},
+         CaseKey("flat_mirror", "constant_eye"): {"psnr_masked": [1.0], "ssim_masked": [0.1], "flip_masked": [0.9]}},
+        SETTINGS)
+    only_engine = dataclasses.replace(update, entries=tuple(e for e in update.entries if e.key == engine))
+    merged = calibration.merge_scenes(old, only_engine, methods=["three_standard"])
+    assert [e.key for e in merged.entries] == sorted([*(e.key for e in old.entries), engine])
+    assert merged.entry(MIRROR) == old.entry(MIRROR) and merged.entry(GLASS) == old.entry(GLASS)
+    assert merged.entry(engine) == update.entry(engine)
+    # without methods, the scene's entries are all replaced (the scene was measured whole)
+    whole = calibration.merge_scenes(old, update)
+    assert whole.entry(MIRROR) == update.entry(MIRROR) and whole.entry(GLASS) == old.entry(GLASS)

@@ -143,3 +143,48 @@ def test07_emulated_timings_stay_out_of_equal_time():
     """Seconds measured on SwiftShader are no GPU's: the timing says so."""
     assert timing.emulated({"device": EMULATED_DEVICE})
     assert not timing.emulated({"device": "NVIDIA H100"}) and not timing.emulated({})
+
+
+def test08_an_engine_that_cannot_run_here_is_left_out_in_one_line(tmp_path, constant_engine, capsys):
+    """A method whose ``unavailable`` hook names a reason (the web engines without Chromium): the report
+    goes on without it and says why at the top; asked for every method (the CLI in CI) it stops, one
+    line, before anything renders; the check warns that its entries are not checked (exit 1), instead
+    of failing them or calling them stale. Fails when the report renders it anyway (a failed case), a
+    missing engine goes unnoticed in CI, or the check counts its entries as failures."""
+    import dataclasses
+    from compare import cli
+    from compare.baseline import calibration, check
+    from compare.baseline import thresholds as baseline
+    from compare.errors import InputError
+    path = tmp_path / "ball.toml"
+    path.write_text(SCENE)
+    missing = dataclasses.replace(constant_engine, name="missing_engine", unavailable=lambda: "no browser here")
+    registry.register(missing, replace=True)
+    try:
+        settings = selection.ReportSettings(width=32, ss=1, ladder_spp=(1, 4), quick=True, pixel_ss=None,
+                                            methods=(registry.spec("missing_engine"), registry.spec("per_pixel_eye")))
+        outcome = study.write_report([path], tmp_path / "report", settings=settings, progress=False)
+        assert not outcome.failed, outcome.failed
+        document = json.loads((tmp_path / "report" / "metrics.json").read_text())
+        assert [m["method"] for m in document["scenes"][0]["methods"]] == ["per_pixel_eye"]
+        assert document["notes"] == ["engines unavailable (missing_engine): no browser here"]
+        with pytest.raises(InputError, match=r"^engines unavailable \(missing_engine\): no browser here \(every"):
+            study.write_report([path], tmp_path / "strict", settings=settings, progress=False,
+                               require_every_method=True)
+        assert not (tmp_path / "strict").exists()
+        # the check: a baseline naming both; the engine's entry is not run and not failed
+        samples = {baseline.CaseKey("ball", "per_pixel_eye"): {"psnr_masked": [0.0], "ssim_masked": [0.0],
+                                                              "flip_masked": [1.0]},
+                   baseline.CaseKey("ball", "missing_engine"): {"psnr_masked": [99.0], "ssim_masked": [1.0],
+                                                               "flip_masked": [0.0]}}
+        run = check.run_settings(True)
+        file = tmp_path / "thresholds.toml"
+        baseline.write_thresholds(calibration.thresholds_from_samples(samples, run), file)
+        code = cli.main(["check", "--quick", "--thresholds", str(file), "--cache", str(tmp_path / "cache"),
+                         "--out", str(tmp_path / "check"), str(path)])
+        out = capsys.readouterr().out
+        assert code == 1, out
+        assert "WARN: engines unavailable (missing_engine): no browser here; their entries are not checked" in out
+        assert "missing_engine" not in out.replace("engines unavailable (missing_engine)", "")
+    finally:
+        registry.unregister("missing_engine")

@@ -165,10 +165,12 @@ def _sigma_stats(entries: Sequence[Entry], metrics: Iterable[str]) -> dict:
             "sigma_median": {m: float(f"{float(np.median(v)):.3g}") for m, v in sigmas.items() if v}}
 
 
-def merge_scenes(baseline: Thresholds, update: Thresholds) -> Thresholds:
-    """``baseline`` with the entries of every scene ``update`` measured replaced by ``update``'s (a
-    restricted ``check --update SCENE...``: the other scenes keep their levels). The calibration record
-    is ``update``'s, its sigma figures over the merged entries.
+def merge_scenes(baseline: Thresholds, update: Thresholds, *, methods: Iterable[str] | None = None) -> Thresholds:
+    """``baseline`` with the entries ``update`` measured put in: every entry of each scene ``update``
+    measured is replaced by ``update``'s (a restricted ``check --update SCENE...``: the other scenes keep
+    their levels), or with ``methods`` (names: ``check --update --method M``) only those methods'
+    entries on those scenes, the other methods' kept. The calibration record is ``update``'s, its sigma
+    figures over the merged entries.
 
     Raises
     ------
@@ -181,7 +183,12 @@ def merge_scenes(baseline: Thresholds, update: Thresholds) -> Thresholds:
         raise InputError(f"{name}: settings: the baseline was measured at other settings ({'; '.join(mismatches)}, "
                          f"baseline vs this run): rewrite it whole with `check --update` and no scene")
     measured = {e.key.scene for e in update.entries}
-    entries = tuple(sorted([e for e in baseline.entries if e.key.scene not in measured] + list(update.entries),
+    chosen = None if methods is None else set(methods)
+
+    def replaced(entry: Entry) -> bool:
+        return entry.key.scene in measured and (chosen is None or entry.key.method in chosen)
+
+    entries = tuple(sorted([e for e in baseline.entries if not replaced(e)] + list(update.entries),
                            key=lambda e: e.key))
     calibration = dataclasses.replace(update.calibration, **_sigma_stats(entries, METRICS))
     return Thresholds(update.settings, entries, calibration, baseline.path)
@@ -198,7 +205,8 @@ def calibrate(*, quick: bool = True, scene_paths: Sequence[str | os.PathLike] | 
 
     The first thread count's pass reads the references through the ground-truth cache (and runs on
     ``executor``); every other pass runs in this process with drjit set to that many threads and
-    renders its references afresh. The first view's renders of the first pass are repeated
+    renders its references afresh, without the engines (:attr:`~envmap_core.methods.Method.is_engine`:
+    they render in Chromium, whatever drjit's threads). The first view's renders of the first pass are repeated
     ``METHOD_REPEATS`` times and the largest difference recorded (0 for the deterministic renderer).
     Then the scenes with a path-traced reference are measured once more per seed set of
     ``reference_seeds`` (through the cache, on ``executor``). The levels are :func:`limit_from_samples`
@@ -222,8 +230,12 @@ def calibrate(*, quick: bool = True, scene_paths: Sequence[str | os.PathLike] | 
                 samples.setdefault(key, {}).setdefault(metric, []).extend(values)
 
     for k, threads in enumerate(thread_counts):
+        # an engine renders in its own process (Chromium), not on drjit's threads: measured at the first count
+        on_drjit = chosen if k == 0 else tuple(m for m in chosen if not m.method.is_engine)
+        if not on_drjit:
+            continue
         with thread_count(int(threads)):
-            measured = measure(paths, base, chosen, shifts=shifts,
+            measured = measure(paths, base, on_drjit, shifts=shifts,
                                repeats=METHOD_REPEATS if k == 0 else 1, use_cache=use_cache and k == 0,
                                progress=progress, executor=executor if k == 0 else None, renderers=renderers,
                                cache_dir=cache_dir)

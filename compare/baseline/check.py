@@ -24,7 +24,9 @@ so such a jump deserves a look, and a rewrite of the baseline to keep the check 
 
 Entries that do not match what is run are *warnings*, not errors: a case rendered without an
 entry gives ``no threshold for <case>``, an entry for a scene, method or mode that no longer
-exists gives ``<case> no longer exists``. Running at other settings than the file's is an error
+exists gives ``<case> no longer exists``; the entries of a method that cannot run on this machine
+(the web engines without Chromium: :func:`compare.engine.selection.available_methods`) are not
+checked, one warning saying which and why. Running at other settings than the file's is an error
 (the values would not be comparable); other versions of the libraries are a note.
 
 The baseline's file format is :mod:`compare.baseline.thresholds`; how its levels are measured,
@@ -382,7 +384,12 @@ def run_check(thresholds: Thresholds, *, quick: bool = True, out_dir: str | os.P
         raise InputError(f"{name}: settings: the baseline was measured at other settings "
                          f"({'; '.join(mismatches)}, baseline vs this run): {hint}")
     paths = selection.scene_files(scene_paths or (), scenes_dir=scenes_dir)
-    measured = measure(paths, settings or report_settings(quick), measured_methods(thresholds, methods),
+    chosen, unavailable = selection.available_methods(measured_methods(thresholds, methods))
+    if unavailable:     # not run here: their entries are not checked (a warning), nor "no longer exist"
+        ran_methods = {m.label for m in chosen}
+        thresholds = dataclasses.replace(thresholds, entries=tuple(e for e in thresholds.entries
+                                                                   if e.key.method in ran_methods))
+    measured = measure(paths, settings or report_settings(quick), chosen,
                         shifts=((0.0, 0.0),), repeats=1, use_cache=use_cache, progress=progress,
                         executor=executor, renderers=renderers, cache_dir=cache_dir)
     run = dataclasses.replace(run, variant=measured.variant)
@@ -392,6 +399,9 @@ def run_check(thresholds: Thresholds, *, quick: bool = True, out_dir: str | os.P
         thresholds = dataclasses.replace(thresholds, entries=tuple(e for e in thresholds.entries
                                                                    if e.key.scene in ran))
     result = compare(values, thresholds, settings=run)
+    skipped = tuple(Problem(WARN, f"{note}; their entries are not checked") for note in unavailable)
+    result = dataclasses.replace(result, problems=tuple(p for p in result.problems if p.level == FAIL) + skipped
+                                 + tuple(p for p in result.problems if p.level != FAIL))
     return _with_diff_images(result, measured.images, Path(out_dir))
 
 

@@ -23,7 +23,8 @@ from compare.engine.cases import GridReference, PathReference, PixelIntegral, Re
 from compare.errors import InputError
 
 __all__ = ["FRESNEL_MODES", "ReportSettings", "FULL", "QUICK", "scene_files", "sweep_files", "load_scenes",
-           "scene_has_glass", "scene_materials", "has_rough_surfaces", "reference", "pixel_reference", "resized", "method_variants", "variant_slug"]
+           "scene_has_glass", "scene_materials", "has_rough_surfaces", "reference", "pixel_reference", "resized", "method_variants", "variant_slug",
+           "available_methods"]
 
 
 # ---------------------------------------------------------------------------- settings
@@ -187,3 +188,21 @@ def load_scenes(scenes: Sequence[str | os.PathLike | Scene], width: int | None =
                              f"({seen[scene.name].path}); scene names must differ")
         seen[scene.name] = scene
     return loaded
+
+
+# ---------------------------------------------------------------------------- what can run here
+
+def available_methods(methods: Sequence[MethodSpec]) -> tuple[tuple[MethodSpec, ...], list[str]]:
+    """``methods`` without those that cannot run on this machine (their ``unavailable`` hook: the web
+    engines without Chromium or their npm packages), and one line per reason saying which and why
+    (``"engines unavailable (three_standard, ...): <reason>"``); the report and the check go on without
+    them and say so."""
+    missing: dict[str, list[str]] = {}
+    kept = []
+    for method in methods:
+        reason = method.method.why_unavailable()
+        if reason is None:
+            kept.append(method)
+        else:
+            missing.setdefault(reason, []).append(method.name)
+    return tuple(kept), [f"engines unavailable ({', '.join(names)}): {reason}" for reason, names in missing.items()]
