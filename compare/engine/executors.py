@@ -11,25 +11,50 @@ each; every task caps drjit's thread pool to the worker's share of its machine's
 cores divided by the workers on that host) and, for an ``exclusive`` map, which runs one task at a
 time on the whole cluster, to all of them. Each task activates its own Mitsuba variant (the
 ground-truth entry points call :func:`compare.truth.variants.use_variant`).
+
+A worker process of a cluster started here that dies while running a task says why: its nanny
+(which lives in this process) reports the exit status (``killed by SIGSEGV (signal 11)``,
+``exited with code 1``), and the worker's black box adds its memory (sampled every 0.25 s while a
+task runs), the innermost frames that Python's fault handler found and the task's last stderr
+lines (a worker's stderr goes to a file in a temporary folder, relayed to this process's stderr
+line by line). Each death is logged (this module's ``logging`` logger, a warning) and, once the
+task has died on both attempts, is part of its :class:`TaskFailure` message; the retry runs in
+another worker process (the dead one is gone). At most one task per worker thread is in flight,
+so a worker that dies takes only its own task with it, not the one queued behind it.
 """
 
 from __future__ import annotations
 
+import faulthandler
+import functools
+import itertools
+import json
+import logging
 import os
+import re
 import resource
+import shutil
+import signal
+import sys
+import tempfile
+import threading
+import time
 import traceback
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
 
 import dask
 import drjit as dr
-from distributed import Client, LocalCluster, as_completed, get_worker
+from distributed import Client, KilledWorker, LocalCluster, Nanny, as_completed, get_worker
 
 from envmap_core.backend import BackendUnavailable
 
 from compare.errors import InputError
 
-__all__ = ["TaskFailure", "Executor", "SerialExecutor", "DaskExecutor", "make_executor", "one_line"]
+__all__ = ["TaskFailure", "WorkerDeath", "Executor", "SerialExecutor", "DaskExecutor", "make_executor",
+           "one_line"]
+
+log = logging.getLogger(__name__)
 
 #: Errors that no retry can mend: they stop the run (one line, exit 2), not one case.
 FATAL = (BackendUnavailable, InputError)
@@ -104,26 +129,348 @@ def _attempt(function, args, attempts: int = 2):
 
 # ---------------------------------------------------------------------------- Dask
 
-def _on_worker(function, args, shares: dict[str, int], exclusive: bool):
-    """Run a task on a Dask worker: cap drjit's threads, then call ``function(*args)``."""
+def _on_worker(function, args, shares: dict[str, int], exclusive: bool, black_box: str | None):
+    """Run a task on a Dask worker: cap drjit's threads, then call ``function(*args)``, recorded in
+    the process's :class:`_BlackBox` in the folder ``black_box`` (None: a cluster not started here)."""
     cores = os.cpu_count() or 1
-    host = get_worker().address.rsplit(":", 1)[0]
+    worker = get_worker()
+    host = worker.address.rsplit(":", 1)[0]
     threads = cores if exclusive else max(1, cores // max(1, shares.get(host, 1)))
     if dr.thread_count() != threads:
         dr.set_thread_count(threads)
-    return function(*args)
+    if black_box is None:
+        return function(*args)
+    box = _BlackBox.of_this_process(black_box)
+    box.begin(worker.get_current_task())
+    try:
+        return function(*args)
+    finally:
+        box.end()
+
+
+def _memory() -> tuple[int | None, int | None]:
+    """This process's resident set size and its peak so far, bytes (VmRSS, VmHWM; None without /proc)."""
+    values: dict[str, int] = {}
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith(("VmRSS:", "VmHWM:")):
+                    values[line[:5]] = int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return values.get("VmRSS"), values.get("VmHWM")
 
 
 def _peak_rss() -> int:
     """This process's peak resident set size in bytes (VmHWM; ru_maxrss where /proc is missing)."""
+    peak = _memory()[1]
+    return peak if peak is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+# ---------------------------------------------------------------------------- worker deaths
+
+#: How often a worker's black box samples its memory while a task runs, seconds.
+SAMPLE_PERIOD = 0.25
+
+
+class _BlackBox:
+    """What a worker process leaves behind for its nanny when it dies, in ``folder``:
+
+    * ``<pid>.err``: its stderr (file descriptor 2);
+    * ``<pid>.fault``: the stack of every thread, written by Python's fault handler on SIGSEGV,
+      SIGFPE, SIGABRT, SIGBUS and SIGILL;
+    * ``<pid>.json``: while a task runs, its key, the size of ``<pid>.err`` when it began and the
+      process's memory (``rss``, ``peak_rss``, bytes), rewritten every :data:`SAMPLE_PERIOD` s.
+    """
+    _this_process: "_BlackBox | None" = None
+
+    @classmethod
+    def of_this_process(cls, folder: str) -> "_BlackBox":
+        if cls._this_process is None or cls._this_process.folder != folder:
+            cls._this_process = cls(folder)
+        return cls._this_process
+
+    def __init__(self, folder: str):
+        self.folder = folder
+        pid = os.getpid()
+        self.path = os.path.join(folder, f"{pid}.json")
+        # stderr into <pid>.err (the executor relays it), the fault handler's stacks into <pid>.fault
+        sys.stderr.flush()
+        err = os.open(os.path.join(folder, f"{pid}.err"), os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.dup2(err, 2)
+        os.close(err)
+        self.fault = open(os.path.join(folder, f"{pid}.fault"), "w", encoding="utf-8")
+        faulthandler.enable(file=self.fault, all_threads=True)
+        self.lock = threading.Lock()
+        self.state: dict[str, Any] = {"pid": pid, "task": None, "stderr_from": 0}
+        threading.Thread(target=self._sample, name="black-box", daemon=True).start()
+
+    def begin(self, task) -> None:
+        sys.stderr.flush()
+        with self.lock:
+            self.state.update(task=str(task), stderr_from=os.fstat(2).st_size)
+        self._write()
+
+    def end(self) -> None:
+        sys.stderr.flush()
+        with self.lock:
+            self.state["task"] = None
+        self._write()
+
+    def _sample(self) -> None:
+        while True:
+            time.sleep(SAMPLE_PERIOD)
+            if self.state["task"] is not None:
+                self._write()
+
+    def _write(self) -> None:
+        with self.lock:
+            rss, peak = _memory()
+            self.state.update(rss=rss, peak_rss=peak)
+            with open(self.path + ".tmp", "w", encoding="utf-8") as file:
+                json.dump(self.state, file)
+            os.replace(self.path + ".tmp", self.path)
+
+
+@dataclass(frozen=True)
+class WorkerDeath:
+    """A worker process that died while running a task.
+
+    ``exitcode`` is multiprocessing's (``-N``: killed by signal N, else its exit status); ``rss``
+    and ``peak_rss`` are its memory in bytes at the last sample before it died (None: no sample);
+    ``fatal`` is Python's fault handler's verdict with the task thread's innermost frames (``""``:
+    none, as for SIGKILL or an exit); ``stderr`` the task's last stderr lines on one line;
+    ``memory_limit`` the worker's Dask memory limit in bytes (0: none); ``oom_kills`` how many
+    processes the kernel's OOM killer ended on this machine meanwhile (None: unknown).
+    """
+    pid: int
+    exitcode: int
+    rss: int | None = None
+    peak_rss: int | None = None
+    fatal: str = ""
+    stderr: str = ""
+    memory_limit: int = 0
+    oom_kills: int | None = None
+
+    def cause(self) -> str:
+        """``killed by SIGSEGV (signal 11)``, ``exited with code 1``, with what the kill most likely was."""
+        if self.exitcode >= 0:
+            return f"exited with code {self.exitcode}"
+        number = -self.exitcode
+        try:
+            name = signal.Signals(number).name
+        except ValueError:
+            name = "an unknown signal"
+        why = ""
+        if number == signal.SIGKILL:
+            why = {None: "; likely the OOM killer", 0: "; not the kernel's OOM killer"}.get(
+                self.oom_kills, "; the kernel's OOM killer")
+        elif number == signal.SIGTERM and self.memory_limit and (self.peak_rss or 0) >= 0.8 * self.memory_limit:
+            why = f"; the worker memory limit is {_size(self.memory_limit)}"
+        return f"killed by {name} (signal {number}{why})"
+
+    def describe(self) -> str:
+        """One line: ``pid 4242 killed by SIGSEGV (signal 11), Fatal Python error: ..., rss 180 MiB
+        (peak 190 MiB), stderr: ...``."""
+        parts = [f"pid {self.pid} {self.cause()}"]
+        if self.fatal:
+            parts.append(self.fatal)
+        if self.rss is not None:
+            parts.append(f"rss {_size(self.rss)} (peak {_size(self.peak_rss or self.rss)})")
+        if self.stderr:
+            parts.append(f"stderr: {self.stderr}")
+        return ", ".join(parts)
+
+
+def _size(count: int) -> str:
+    """Bytes as ``512 MiB`` or ``1.5 GiB``."""
+    return f"{count / 2**20:.0f} MiB" if count < 2**30 else f"{count / 2**30:.1f} GiB"
+
+
+def _trim(text: str, limit: int = 200) -> str:
+    """``text`` on one line, at most ``limit`` characters (an ellipsis where cut)."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit - 1] + "\u2026"
+
+
+_FATAL = re.compile(r"^Fatal Python error: (.*)$", re.MULTILINE)
+_THREAD = re.compile(r"^(?:Current thread|Thread) 0x", re.MULTILINE)
+_FRAME = re.compile(r'^\s+File "([^"]+)", line (\d+) in (\S+)', re.MULTILINE)
+
+
+def _fault_verdict(dump: str) -> str:
+    """Python's fault handler's verdict in ``dump`` (what it wrote when the process crashed) with
+    the two innermost frames of the task's thread (the one running :func:`_on_worker`, else the
+    current one), one line: ``Fatal Python error: Segmentation fault at f (a.py:3) from g (b.py:9)``;
+    ``""`` for no verdict."""
+    verdicts = list(_FATAL.finditer(dump))
+    if not verdicts:
+        return ""
+    dump = dump[verdicts[-1].start():]
+    verdict = f"Fatal Python error: {verdicts[-1].group(1).strip()}"
+    stacks = [_FRAME.findall(block) for block in _THREAD.split(dump)[1:]]
+    task = [stack for stack in stacks if any(name == _on_worker.__name__ for _, _, name in stack)]
+    frames = (task or stacks or [[]])[0][:2]
+    if frames:
+        verdict += " at " + " from ".join(f"{name} ({os.path.basename(path)}:{line})" for path, line, name in frames)
+    return _trim(verdict)
+
+
+def _last_lines(text: str, count: int = 3) -> str:
+    """The last ``count`` non-blank lines of ``text``, joined by `` | `` on one trimmed line."""
+    return _trim(" | ".join([line for line in text.splitlines() if line.strip()][-count:]))
+
+
+def _oom_kills() -> int | None:
+    """How many processes the kernel's OOM killer has ended since boot (``oom_kill`` in /proc/vmstat)."""
     try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
+        with open("/proc/vmstat", encoding="ascii") as vmstat:
+            for line in vmstat:
+                if line.startswith("oom_kill "):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
         pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return None
+
+
+class _WatchedNanny(Nanny):
+    """A Nanny that tells ``on_exit(pid, exitcode, memory_limit)`` how each of its worker processes
+    ended (``exitcode`` as multiprocessing gives it), before it starts the next one."""
+
+    def __init__(self, *args, on_exit: Callable[[int, int, int], None], **kwargs):
+        super().__init__(*args, **kwargs)
+        self._report_exit = on_exit
+        self._worker_pid: int | None = None
+
+    async def instantiate(self):
+        status = await super().instantiate()
+        self._worker_pid = self.pid
+        return status
+
+    def _on_worker_exit_sync(self, exitcode):
+        # distributed calls this once the worker process has ended; the restart comes after
+        pid, self._worker_pid = self._worker_pid, None
+        if pid is not None:
+            try:
+                self._report_exit(pid, exitcode, self.memory_manager.memory_limit or 0)
+            except Exception:
+                log.exception("could not read why worker process %d ended", pid)
+        return super()._on_worker_exit_sync(exitcode)
+
+
+class _DeathWatch:
+    """For a cluster started here: the workers' black-box folder, the relay of their stderr to
+    this process's stderr, and the deaths their nannies report (:class:`WorkerDeath` by task key)."""
+
+    def __init__(self):
+        self.folder = tempfile.mkdtemp(prefix="envmap-workers-")
+        self.labels: dict[str, str] = {}
+        self.deaths: dict[str, list[WorkerDeath]] = {}
+        self.changed = threading.Condition()
+        self._oom_kills = _oom_kills()
+        self._relayed: dict[str, int] = {}
+        self._relay_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._relay_thread = threading.Thread(target=self._relay_loop, name="worker-stderr", daemon=True)
+        self._relay_thread.start()
+
+    def on_exit(self, pid: int, exitcode: int, memory_limit: int) -> None:
+        """A worker process ended (called on the cluster's event loop, so it only reads files and
+        logs): a death if it was running a task."""
+        try:
+            with open(os.path.join(self.folder, f"{pid}.json"), encoding="utf-8") as file:
+                state = json.load(file)
+        except (OSError, ValueError):
+            state = {}
+        if state.get("task") is None:
+            log.debug("worker process %d ended (exitcode %d) between tasks", pid, exitcode)
+            return
+        fatal = stderr = ""
+        try:
+            with open(os.path.join(self.folder, f"{pid}.err"), "rb") as file:
+                file.seek(state.get("stderr_from", 0))
+                stderr = _last_lines(file.read().decode(errors="replace"))
+            with open(os.path.join(self.folder, f"{pid}.fault"), encoding="utf-8", errors="replace") as file:
+                fatal = _fault_verdict(file.read())
+        except OSError:
+            pass
+        oom_kills = None
+        if exitcode == -signal.SIGKILL:
+            now = _oom_kills()
+            if now is not None and self._oom_kills is not None:
+                oom_kills = now - self._oom_kills
+            self._oom_kills = now
+        death = WorkerDeath(pid, exitcode, state.get("rss"), state.get("peak_rss"), fatal, stderr,
+                            memory_limit, oom_kills)
+        task = state["task"]
+        with self.changed:
+            self.deaths.setdefault(task, []).append(death)
+            self.changed.notify_all()
+        log.warning("worker process died running %s: %s", self.labels.get(task, task), death.describe())
+
+    def wait(self, task: str, count: int, timeout: float = 10.0) -> list[WorkerDeath]:
+        """The deaths recorded for ``task``, once there are ``count`` (or ``timeout`` s passed: the
+        scheduler may hear of a death before the nanny does)."""
+        with self.changed:
+            self.changed.wait_for(lambda: len(self.deaths.get(task, ())) >= count, timeout)
+            return list(self.deaths.get(task, ()))
+
+    def forget(self, task: str) -> list[WorkerDeath]:
+        """Drop what is kept about ``task``; its deaths so far."""
+        self.labels.pop(task, None)
+        with self.changed:
+            return self.deaths.pop(task, [])
+
+    def relay(self, *, final: bool = False) -> None:
+        """Copy what the workers wrote to stderr since the last call to this process's stderr (whole
+        lines; everything when ``final``)."""
+        with self._relay_lock:
+            try:
+                entries = [e for e in os.scandir(self.folder) if e.name.endswith(".err")]
+            except OSError:
+                return
+            for entry in entries:
+                done = self._relayed.get(entry.name, 0)
+                try:
+                    if entry.stat().st_size <= done:
+                        continue
+                    with open(entry.path, "rb") as file:
+                        file.seek(done)
+                        chunk = file.read()
+                except OSError:
+                    continue
+                if not final:
+                    chunk = chunk[:chunk.rfind(b"\n") + 1]
+                if not chunk:
+                    continue
+                self._relayed[entry.name] = done + len(chunk)
+                try:
+                    sys.stderr.write(chunk.decode(errors="replace"))
+                    sys.stderr.flush()
+                except (OSError, ValueError, AttributeError):     # no stderr left to write to
+                    pass
+
+    def _relay_loop(self) -> None:
+        while not self._stop.wait(SAMPLE_PERIOD):
+            self.relay()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._relay_thread.join()
+        self.relay(final=True)
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _death_message(error: KilledWorker, deaths: Sequence[WorkerDeath]) -> str:
+    """One line for a task whose workers died ``allowed_failures + 1`` times, with each death's cause."""
+    count = error.allowed_failures + 1
+    if not deaths:
+        worker = error.last_worker
+        return (f"KilledWorker: {count} worker processes died holding this task (the last: pid {worker.pid} at "
+                f"{worker.address}); why is in their own logs")
+    lead = "on both attempts" if len(deaths) == count == 2 else f"{len(deaths)} of {count} times while running it"
+    return f"KilledWorker: the worker process died {lead}: " + "; ".join(
+        f"{attempt}) {death.describe()}" for attempt, death in enumerate(deaths, 1))
 
 
 class DaskExecutor(Executor):
@@ -131,8 +478,10 @@ class DaskExecutor(Executor):
     scheduler at ``scheduler`` (``tcp://host:port``, started with ``dask scheduler`` / ``dask worker``).
 
     A task that raises is retried once (``retries=1``); a worker that dies mid-task is replaced
-    and the task rescheduled once (``distributed.scheduler.allowed-failures = 1`` for a cluster
-    started here; an existing scheduler keeps its own setting).
+    and the task rescheduled once, in another worker process (``distributed.scheduler.allowed-failures
+    = 1`` for a cluster started here; an existing scheduler keeps its own setting). The workers of a
+    cluster started here say why they died (:class:`WorkerDeath`, logged and in the task's
+    :class:`TaskFailure`); those of an existing scheduler only that they did.
     """
     parallel = True
 
@@ -140,6 +489,7 @@ class DaskExecutor(Executor):
         if (workers is None) == (scheduler is None):
             raise ValueError("give either workers or scheduler")
         self.cluster = None
+        self._watch: _DeathWatch | None = None
         try:
             if scheduler is None:
                 if workers < 1:
@@ -147,8 +497,11 @@ class DaskExecutor(Executor):
                 dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
                                  "distributed.scheduler.allowed-failures": 1,
                                  "distributed.worker.daemon": False})
+                self._watch = _DeathWatch()
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=40)
+                                            dashboard_address=None, silence_logs=40,
+                                            worker_class=functools.partial(_WatchedNanny,
+                                                                           on_exit=self._watch.on_exit))
                 self.client = Client(self.cluster, timeout=timeout)
             else:
                 self.client = Client(scheduler, timeout=timeout)
@@ -169,29 +522,64 @@ class DaskExecutor(Executor):
             shares[host] = shares.get(host, 0) + 1
         return shares
 
+    def _threads(self) -> int:
+        """Worker threads in the cluster now."""
+        return sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values())
+
     def map(self, function, arguments, *, labels=(), exclusive=False):
         shares = self._shares()
+        black_box = self._watch and self._watch.folder
 
-        def submit(args):
-            return self.client.submit(_on_worker, function, args, shares, exclusive, pure=False, retries=1)
+        def submit(index):
+            future = self.client.submit(_on_worker, function, arguments[index], shares, exclusive, black_box,
+                                        pure=False, retries=1)
+            if self._watch is not None:
+                self._watch.labels[str(future.key)] = labels[index] if index < len(labels) else f"task {index}"
+            return future
 
         if exclusive:                    # one task at a time on the whole cluster
-            for index, args in enumerate(arguments):
-                yield index, self._outcome(submit(args))
+            for index in range(len(arguments)):
+                yield index, self._outcome(submit(index))
             return
-        futures = {submit(args): index for index, args in enumerate(arguments)}
-        for future in as_completed(futures):
-            yield futures[future], self._outcome(future)
+        # at most one task per worker thread in flight: the scheduler charges a worker's death to
+        # every task it holds, the one queued behind the task that killed it included
+        waiting = iter(range(len(arguments)))
+        futures: dict[Any, int] = {}
+        finished = as_completed(loop=self.client.loop)
+
+        def top_up():
+            for index in itertools.islice(waiting, max(0, max(1, self._threads()) - len(futures))):
+                future = submit(index)
+                futures[future] = index
+                finished.add(future)
+
+        top_up()
+        for future in finished:
+            index = futures.pop(future)
+            top_up()
+            yield index, self._outcome(future)
 
     def _outcome(self, future):
+        task = str(future.key)
+        if self._watch is not None:      # what the workers wrote to stderr before the task ended
+            self._watch.relay()
         try:
             return future.result()
         except FATAL:
             raise
-        except Exception as error:       # the task raised twice, or its worker died twice
-            return TaskFailure(one_line(error), 2)
+        except KilledWorker as error:    # its worker died twice
+            deaths = self._watch.wait(task, error.allowed_failures + 1) if self._watch else []
+            return TaskFailure(_death_message(error, deaths), error.allowed_failures + 1)
+        except Exception as error:       # the task raised twice (perhaps after its worker died)
+            message = one_line(error)
+            earlier = self._watch.deaths.get(task, []) if self._watch else []
+            if earlier:
+                message += "; before that its worker process died: " + "; ".join(d.describe() for d in earlier)
+            return TaskFailure(message, 2)
         finally:
             future.release()
+            if self._watch is not None:
+                self._watch.forget(task)
 
     def peak_memory(self) -> dict[str, int]:
         """Each worker process's peak resident memory so far, bytes (Linux VmHWM)."""
@@ -210,6 +598,9 @@ class DaskExecutor(Executor):
         if self.cluster is not None:
             self.cluster.close()
             self.cluster = None
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
 
 
 def make_executor(*, workers: int | None = None, scheduler: str | None = None) -> Executor:
