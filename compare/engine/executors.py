@@ -138,9 +138,9 @@ def _on_worker(function, args, shares: dict[str, int], exclusive: bool, black_bo
     threads = cores if exclusive else max(1, cores // max(1, shares.get(host, 1)))
     if dr.thread_count() != threads:
         dr.set_thread_count(threads)
-    if black_box is None:
+    box = _BlackBox.of_this_process(black_box) if black_box is not None else None
+    if box is None:
         return function(*args)
-    box = _BlackBox.of_this_process(black_box)
     box.begin(worker.get_current_task())
     try:
         return function(*args)
@@ -185,9 +185,13 @@ class _BlackBox:
     _this_process: "_BlackBox | None" = None
 
     @classmethod
-    def of_this_process(cls, folder: str) -> "_BlackBox":
+    def of_this_process(cls, folder: str) -> "_BlackBox | None":
+        """This process's black box in ``folder`` (None where it cannot write there)."""
         if cls._this_process is None or cls._this_process.folder != folder:
-            cls._this_process = cls(folder)
+            try:
+                cls._this_process = cls(folder)
+            except OSError:
+                return None
         return cls._this_process
 
     def __init__(self, folder: str):
@@ -227,9 +231,12 @@ class _BlackBox:
         with self.lock:
             rss, peak = _memory()
             self.state.update(rss=rss, peak_rss=peak)
-            with open(self.path + ".tmp", "w", encoding="utf-8") as file:
-                json.dump(self.state, file)
-            os.replace(self.path + ".tmp", self.path)
+            try:
+                with open(self.path + ".tmp", "w", encoding="utf-8") as file:
+                    json.dump(self.state, file)
+                os.replace(self.path + ".tmp", self.path)
+            except OSError:              # the folder is gone (the executor closed): nothing to tell
+                pass
 
 
 @dataclass(frozen=True)
@@ -237,7 +244,8 @@ class WorkerDeath:
     """A worker process that died while running a task.
 
     ``exitcode`` is multiprocessing's (``-N``: killed by signal N, else its exit status); ``rss``
-    and ``peak_rss`` are its memory in bytes at the last sample before it died (None: no sample);
+    (resident memory) and ``peak_rss`` (the process's peak so far) are in bytes, from the last
+    sample before it died (None: no sample);
     ``fatal`` is Python's fault handler's verdict with the task thread's innermost frames (``""``:
     none, as for SIGKILL or an exit); ``stderr`` the task's last stderr lines on one line;
     ``memory_limit`` the worker's Dask memory limit in bytes (0: none); ``oom_kills`` how many
@@ -294,7 +302,7 @@ def _trim(text: str, limit: int = 200) -> str:
 
 
 _FATAL = re.compile(r"^Fatal Python error: (.*)$", re.MULTILINE)
-_THREAD = re.compile(r"^(?:Current thread|Thread) 0x", re.MULTILINE)
+_THREAD = re.compile(r"^(?=(?:Current thread|Thread) 0x)", re.MULTILINE)
 _FRAME = re.compile(r'^\s+File "([^"]+)", line (\d+) in (\S+)', re.MULTILINE)
 
 
@@ -308,9 +316,10 @@ def _fault_verdict(dump: str) -> str:
         return ""
     dump = dump[verdicts[-1].start():]
     verdict = f"Fatal Python error: {verdicts[-1].group(1).strip()}"
-    stacks = [_FRAME.findall(block) for block in _THREAD.split(dump)[1:]]
-    task = [stack for stack in stacks if any(name == _on_worker.__name__ for _, _, name in stack)]
-    frames = (task or stacks or [[]])[0][:2]
+    blocks = _THREAD.split(dump)[1:]
+    task = [_FRAME.findall(b) for b in blocks if f" in {_on_worker.__name__}\n" in b]
+    current = [_FRAME.findall(b) for b in blocks if b.startswith("Current thread")]
+    frames = (task or current or [[]])[0][:2]
     if frames:
         verdict += " at " + " from ".join(f"{name} ({os.path.basename(path)}:{line})" for path, line, name in frames)
     return _trim(verdict)
@@ -500,6 +509,8 @@ class DaskExecutor(Executor):
                 self._watch = _DeathWatch()
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                             dashboard_address=None, silence_logs=40,
+                                            # its HTTP server on a free loopback port (8787 may be taken)
+                                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                             worker_class=functools.partial(_WatchedNanny,
                                                                            on_exit=self._watch.on_exit))
                 self.client = Client(self.cluster, timeout=timeout)
@@ -524,7 +535,7 @@ class DaskExecutor(Executor):
 
     def _threads(self) -> int:
         """Worker threads in the cluster now."""
-        return sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values())
+        return sum(self.client.nthreads().values())
 
     def map(self, function, arguments, *, labels=(), exclusive=False):
         shares = self._shares()
