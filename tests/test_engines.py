@@ -123,20 +123,24 @@ def test05_unknown_placeholders_are_refused():
         command_engine("empty_command", "")
 
 
-def test06_the_shipped_engines_load_as_a_plugin():
-    """The web engines load through the door a user's plug-in uses (``--plugin module:attr``,
-    :func:`envmap_core.methods.registry.load_method`), and the target names Method objects."""
-    before = set(registry.names())
-    try:
-        loaded = registry.load_method("compare.engines.webgl:METHODS")
-        names = {m.name for m in webgl.METHODS}
-        assert loaded.name in names and {"three_standard", "three_probe", "three_transmission", "babylon_pbr",
-                                         "babylon_local", "babylon_refraction"} <= names
-        assert all(m.is_engine and m.unavailable is not None for m in webgl.METHODS)
-        assert names <= set(registry.names())
-    finally:
-        for name in set(registry.names()) - before:
-            registry.unregister(name)
+def test06_the_shipped_engines_register_through_the_plugin_door(capsys):
+    """The web engines come in through the door a user's plug-in uses: the package's entry point
+    (``envmap_compare.methods``, what ``pip install`` declares), so ``methods --json`` lists all six as
+    engines; ``--plugin compare.engines.webgl:METHODS`` names the same objects. Fails when the entry
+    point is dropped from pyproject.toml or names something else, or an engine lacks its
+    ``unavailable`` hook (a machine without Chromium would fail its cases instead of a note)."""
+    from importlib import metadata
+    from compare import cli
+    points = {e.name: e.value for e in metadata.entry_points(group=registry.ENTRY_POINT_GROUP)}
+    assert points.get("web_engines") == "compare.engines.webgl:METHODS"
+    assert cli.main(["methods", "--json"]) == 0
+    listed = {m["name"]: m for m in json.loads(capsys.readouterr().out)}
+    shipped = {"three_standard", "three_probe", "three_transmission", "babylon_pbr", "babylon_local",
+               "babylon_refraction"}
+    assert shipped <= set(listed) and all(listed[name]["engine"] for name in shipped)
+    assert {m.name for m in webgl.METHODS} == shipped
+    assert all(m.is_engine and m.unavailable is not None for m in webgl.METHODS)
+    assert registry.load_method("compare.engines.webgl:METHODS").name in shipped
 
 
 def test07_emulated_timings_stay_out_of_equal_time():

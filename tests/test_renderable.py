@@ -160,8 +160,11 @@ def check_renderable(data: dict, folder: Path, method: str = "box_projected", fr
     return "rendered"
 
 
-#: every registered method in every Fresnel mode
-PAIRS = [(method, fresnel) for method in registry.names() for fresnel in FRESNEL_MODES]
+#: every registered cube-map method in every Fresnel mode; the engines (whole frames in Chromium, a few
+#: seconds each on SwiftShader, one Fresnel of their own) are fuzzed apart, test05
+PAIRS = [(method, fresnel) for method in registry.names() if not registry.get(method).is_engine
+         for fresnel in FRESNEL_MODES]
+ENGINES = [method for method in registry.names() if registry.get(method).is_engine]
 
 _SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 
@@ -191,6 +194,18 @@ def test04_every_method_in_every_fresnel_mode(folder, method, fresnel, data):
     fails on e.g. a method dividing by a zero thickness or normal, or a Fresnel mode left
     unhandled by a method's hook."""
     check_renderable(data, folder, method, fresnel, truth=False)
+
+
+@pytest.mark.skipif(not ENGINES, reason="no engine registered")
+@settings(max_examples=2, **_SETTINGS)
+@given(data=scenes())
+@pytest.mark.parametrize("method", ENGINES)
+def test05_every_engine_renders_or_refuses_in_one_line(folder, method, data):
+    """test04's property for each registered engine (the web engines through the entry point), two
+    drawn scenes each: the glTF export and the engine's page take any valid scene or refuse it in
+    one line naming the method. Fails on e.g. an export that writes a NaN normal or a page that
+    throws on a scene without the material it shades."""
+    check_renderable(data, folder, method, "exact", truth=False)
 
 
 def test03_the_strategies_reach_both_verdicts(folder):

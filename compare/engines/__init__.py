@@ -9,7 +9,7 @@
   and report rows as a cube-map method: :func:`command_engine` makes one of any command that renders
   the exported glTF into an EXR (:mod:`~compare.engines.command`); three.js and Babylon.js in
   headless Chromium are shipped (:mod:`~compare.engines.webgl`, :mod:`~compare.engines.browser`),
-  loaded as a user's plug-in is: ``--plugin compare.engines.webgl:METHODS``.
+  registered as a user's plug-in is: the package's ``envmap_compare.methods`` entry point.
 """
 
 from compare.engines.command import command_engine

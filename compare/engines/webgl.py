@@ -199,5 +199,5 @@ BABYLON_LOCAL = _engine("babylon", "local", ("mirror",), "the cube texture with 
                         "boundingBoxSize (Babylon's parallax-corrected local cube map)", needs={"box"})
 BABYLON_REFRACTION = _engine("babylon", "refraction", ("glass",), "PBRMaterial sub-surface refraction on glass")
 
-#: The shipped engines, loaded as a user's plug-in is (``--plugin compare.engines.webgl:METHODS``).
+#: The shipped engines, registered as a user's plug-in is (the ``envmap_compare.methods`` entry point).
 METHODS = (THREE_STANDARD, THREE_PROBE, THREE_TRANSMISSION, BABYLON_PBR, BABYLON_LOCAL, BABYLON_REFRACTION)
