@@ -97,7 +97,8 @@ def _add_cache(parser):
     parser.add_argument("--cache", type=Path, default=None, metavar="DIR",
                         help="the ground-truth cache folder, one every worker can read (default $ENVMAP_CACHE "
                              "or .cache/groundtruth)")
-    parser.add_argument("--no-cache", action="store_true", help="neither read nor write the ground-truth cache")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="neither read nor write the ground-truth cache (nor, for report, the case cache)")
 
 
 def _add_run_options(parser, *, quick: str, methods: str):
@@ -551,7 +552,8 @@ def _cmd_report(args) -> int:
     with _executor(args) as executor:
         outcome = study.write_report(scenes, args.out, settings=settings, use_cache=not args.no_cache,
                                       cache_dir=_cache_dir(args), sweep_paths=sweeps, executor=executor,
-                                      require_every_method=_in_ci())   # all validated before rendering
+                                      require_every_method=_in_ci(),
+                                      reuse_cases=not args.no_cache)   # all validated before rendering
     for line in outcome.failed:
         print(f"envmap-compare: failed: {line}", file=sys.stderr)
     for line in outcome.false_claims:

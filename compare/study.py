@@ -48,12 +48,14 @@ class SweepsOutcome:
     failed: tuple[str, ...]
 
 
-def _run(parts, *, executor, renderers, use_cache, cache_dir, timing_policy, progress, recorder=None):
+def _run(parts, *, executor, renderers, use_cache, cache_dir, timing_policy, progress, recorder=None,
+         case_cache=False):
     """Every part's cases in one engine run, with a progress bar; each part's results back."""
     everything = [c for part in parts for c in part]
     with progress_bar(everything, show=progress) as advance:
         return engine.run_parts(parts, executor=executor, renderers=renderers, use_cache=use_cache,
-                                cache_dir=cache_dir, timing=timing_policy, progress=advance, recorder=recorder)
+                                cache_dir=cache_dir, timing=timing_policy, progress=advance, recorder=recorder,
+                                case_cache=case_cache)
 
 
 def _recorder(scenes, report_cases, sweeps, sweep_groups, started: float) -> Recorder:
@@ -93,7 +95,7 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
                  executor: Executor | None = None,
                  renderers: engine.Renderers | None = None, progress: bool | None = None,
                  sweep_paths: Sequence[str | os.PathLike | sweep.Sweep] = (),
-                 require_every_method: bool = False) -> report.ReportOutcome:
+                 require_every_method: bool = False, reuse_cases: bool = False) -> report.ReportOutcome:
     """Write the report of ``scenes`` (and ``sweep_paths``) into ``out_dir``.
 
     Parameters
@@ -125,6 +127,12 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
         packages, :func:`compare.engine.selection.available_methods`) stops the run (InputError)
         instead of being left out with a note at the top of the page (the command line sets it in
         CI, ``CI=true``).
+    reuse_cases : bool
+        Read back the cases whose inputs and code did not change since a run that stored them (the case
+        cache, :mod:`compare.engine.case_cache`; with ``use_cache``), and store the others: a rerun with
+        nothing changed renders nothing, one after an edited scene renders that scene's cases. Their
+        timings are those measured then (marked ``cached``). The ``report`` command sets it unless
+        ``--no-cache``.
 
     Returns
     -------
@@ -159,7 +167,7 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     recorder = _recorder(loaded, groups[0], sweeps, groups[1:], clock)
     started = datetime.datetime.now(datetime.timezone.utc)
     parts = _run(groups, executor=executor, renderers=renderers, use_cache=use_cache, cache_dir=cache_dir,
-                 timing_policy=settings.timing, progress=progress, recorder=recorder)
+                 timing_policy=settings.timing, progress=progress, recorder=recorder, case_cache=reuse_cases)
     executor_info = {"kind": "serial", "workers": 1} if executor is None else executor.describe()
     if executor is not None:
         executor_info["peak_memory_bytes"] = executor.peak_memory()

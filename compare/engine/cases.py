@@ -271,6 +271,7 @@ class CaseResult:
     nonfinite, nonfinite_reference : how many NaN/Inf values the image and the reference held.
     error : the one-line error of a case that failed twice, else None.
     attempts : how often it ran.
+    cached : read back from the case cache (:mod:`compare.engine.case_cache`), not made in this run.
     """
     case: Case
     image: np.ndarray | None = None
@@ -284,6 +285,7 @@ class CaseResult:
     error: str | None = None
     attempts: int = 1
     reference_image: np.ndarray | None = None
+    cached: bool = False
 
     @property
     def ok(self) -> bool:

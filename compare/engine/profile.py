@@ -22,7 +22,7 @@ do the parts.
 Phases (:data:`PHASES`): a reference by its kind (:data:`REFERENCE_PHASES`), ``floors`` (a grid
 reference's second render at twice its grid, its own error), ``path-tracing rungs``, ``cube-map
 frames`` (a renderer's set-up, the method's prepare, cold and warm frames), ``engine frames`` (an
-engine method's), ``metrics`` (the scores, the FLIP maps, a reference's HDR-FLIP range),
+engine method's), ``cached cases`` (results read back from :mod:`compare.engine.case_cache`), ``metrics`` (the scores, the FLIP maps, a reference's HDR-FLIP range),
 ``images and pages`` (the report's images, error maps, charts and page), ``sweeps`` (all of a
 sweep's work, its own phases in :attr:`Profile.sweep_phases`) and ``other``.
 """
@@ -41,8 +41,8 @@ __all__ = ["PHASES", "REFERENCE_PHASES", "Part", "Profile", "Recorder", "referen
 #: the references' phases, by kind (the order of :data:`PHASES`)
 REFERENCE_PHASES = {"grid reference": "grid", "pixel-integral reference": "pixel integral",
                     "path reference": "path"}
-PHASES = (*REFERENCE_PHASES, "floors", "path-tracing rungs", "cube-map frames", "engine frames", "metrics",
-          "images and pages", "sweeps", "other")
+PHASES = (*REFERENCE_PHASES, "floors", "path-tracing rungs", "cube-map frames", "engine frames", "cached cases",
+          "metrics", "images and pages", "sweeps", "other")
 OTHER = "other"
 SWEEPS = "sweeps"
 WHOLE_REPORT = "whole report"      # the part of report-wide work (its summary chart and page, the time between stages)

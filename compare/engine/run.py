@@ -56,6 +56,7 @@ import numpy as np
 from envmap_core.render import Renderer, clear_prepare_caches
 from envmap_core.scene import Scene
 
+from compare.engine import case_cache as case_cache_module
 from compare.engine import timing as frame_timing
 from compare.engine.cases import (Case, CaseResult, GridReference, ImageCase, MethodCase, PathCase, PathReference,
                                   PixelIntegral, Reference)
@@ -265,7 +266,8 @@ def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarr
 
 def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, renderers: Renderers | None = None,
               use_cache: bool = True, cache_dir: str | os.PathLike | None = None, timing: str = "exclusive",
-              progress: Callable[[str], None] | None = None, recorder: Recorder | None = None) -> list[CaseResult]:
+              progress: Callable[[str], None] | None = None, recorder: Recorder | None = None,
+              case_cache: bool = False) -> list[CaseResult]:
     """Run ``cases``: references first, then the untimed cases, then the timed ones.
 
     Parameters
@@ -289,6 +291,10 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
     recorder : Recorder, optional
         Gets the run's three stages (``references``, ``untimed cases``, ``timed cases``) and the seconds
         each task spent by phase (:mod:`compare.engine.profile`; a reference's for every part that uses it).
+    case_cache : bool
+        Read and write the case cache (:mod:`compare.engine.case_cache`, the ``cases/`` folder of the
+        ground-truth cache): a case whose inputs and code are unchanged is read back (``cached``), not
+        made. Only with ``use_cache`` and the default renderers (a stand-in's images are not the code's).
 
     Returns
     -------
@@ -300,7 +306,7 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
     if len(set(ids)) != len(ids):
         raise ValueError("case ids must differ")
     executor = executor or SerialExecutor()
-    renderers = renderers or default_renderers()
+    renderers_given, renderers = renderers, renderers or default_renderers()
     folder = str(Path(cache.cache_dir(cache_dir)).resolve())
     advance = progress or (lambda what: None)
     recorder = recorder or Recorder()
@@ -328,19 +334,31 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
     # 2. untimed cases side by side, 3. timed cases alone (or side by side, marked)
     results: dict[str, CaseResult] = {}
     parallel = executor.parallel
+    reuse = case_cache and use_cache and renderers_given is None
+    keys: dict[str, str] = {}
     for timed in (False, True):
         batch = [c for c in cases if c.timed == timed]
         exclusive = timed and (timing == "exclusive" or not parallel)
         runnable, args = [], []
-        for case in batch:
-            ref = ref_out[case.reference.key]
-            if isinstance(ref, TaskFailure):
-                results[case.id] = CaseResult(case, error=f"reference failed: {ref.message}", attempts=0)
-                continue
-            image_true, mask_true, info = ref
-            runnable.append(case)
-            args.append((case, image_true, mask_true, renderers, exclusive, _exposures(info)))
         with recorder.stage("timed cases" if timed else "untimed cases"):
+            for case in batch:
+                ref = ref_out[case.reference.key]
+                if isinstance(ref, TaskFailure):
+                    results[case.id] = CaseResult(case, error=f"reference failed: {ref.message}", attempts=0)
+                    continue
+                image_true, mask_true, info = ref
+                if reuse and case_cache_module.cacheable(case):
+                    start = time.perf_counter()
+                    keys[case.id] = case_cache_module.case_key(case, info, exclusive=exclusive)
+                    stored = case_cache_module.load(folder, keys[case.id])
+                    if stored is not None:
+                        results[case.id] = CaseResult(case, reference=info, reference_image=image_true, attempts=0,
+                                                      cached=True, **stored)
+                        recorder.add_cases({"cached cases": time.perf_counter() - start}, [case])
+                        advance(case.id)
+                        continue
+                runnable.append(case)
+                args.append((case, image_true, mask_true, renderers, exclusive, _exposures(info)))
             for index, outcome in executor.map(_case_task, args, labels=[c.id for c in runnable],
                                                exclusive=exclusive):
                 case = runnable[index]
@@ -350,6 +368,8 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
                                                   attempts=outcome.attempts, reference_image=image_true)
                 else:
                     recorder.add_cases(outcome.pop("work"), [case])
+                    if case.id in keys:
+                        case_cache_module.store(folder, keys[case.id], outcome)
                     results[case.id] = CaseResult(case, reference=info, reference_image=image_true, **outcome)
                 advance(case.id)
     return [results[c.id] for c in cases]

@@ -471,7 +471,8 @@ def _summary_markdown(document: dict) -> str:
                   + ("---:|" if r["hdr"] else "")]
         for e in r["methods"] + r["ladder"]:
             masked = "≥ floor" if e.get("at_floor") else _f(e["psnr_masked"])
-            seconds = _ms(e["seconds"]) + (" (CPU emulation)" if timing.emulated(e.get("timing") or {}) else "")
+            seconds = _ms(e["seconds"]) + (" (CPU emulation)" if timing.emulated(e.get("timing") or {}) else "") \
+                + (f" (measured {e['timing'].get('measured')})" if (e.get("timing") or {}).get("cached") else "")
             hdr = f" {_f(e['hdr_flip_masked'], 4)} |" if r.get("hdr_flip_exposures") else ""
             ev = f" {_f(e['ev_error_masked'], 3)} |" if r["hdr"] else ""
             lines.append(f"| {e['label']} | {seconds} | {_f(e['psnr'])} | {masked} "
