@@ -59,7 +59,18 @@ def test04_written_files(tmp_path, rng):
     assert bar.shape[1] > 3 * bar.shape[0] and bar.std() > 0
     assert figure.shape[1] > figure.shape[0] and figure.std() > 0
     assert (tmp_path / "figure.svg").read_text().lstrip().startswith("<?xml")
-    assert sorted(os.listdir(tmp_path)) == ["bar.png", "figure.png", "figure.svg", "map.png"]
+    # the untitled PNG (what the report writes): the map magnified by a whole factor, pixel for pixel the
+    # map file's, beside a colour bar running from the map's 0 colour (bottom) to its 1 colour (top)
+    errormaps.write_figure(tmp_path / "plain.png", values, kind="flip")
+    plain, mapped = iio.imread(tmp_path / "plain.png"), iio.imread(tmp_path / "map.png")
+    factor = plain.shape[0] // 24
+    assert plain.shape[0] == 24 * factor >= 300 and plain.shape[1] > 40 * factor
+    assert np.array_equal(plain[::factor, :40 * factor:factor], mapped)
+    assert np.array_equal(plain[:24 * factor, :40 * factor], np.repeat(np.repeat(mapped, factor, 0), factor, 1))
+    bar = plain[:, 40 * factor:].reshape(-1, 3).astype(int)
+    ends = errormaps.false_colour(np.array([[0.0, 1.0]]), kind="flip")[0].astype(int)
+    assert min(np.abs(bar - ends[0]).sum(1)) <= 12 and min(np.abs(bar - ends[1]).sum(1)) <= 12
+    assert sorted(os.listdir(tmp_path)) == ["bar.png", "figure.png", "figure.svg", "map.png", "plain.png"]
 
 
 def test05_atomic_write_leaves_nothing_on_failure(tmp_path):

@@ -118,9 +118,7 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
         own = result.reference_image if result.reference_image is not None else reference   # the ladder's own
         diffs[slug] = (result.flip, errormaps.abs_difference(own, result.image))
         if isinstance(case, MethodCase):
-            scores = metrics.score(pixel[0], result.image, mask=pixel[1], display=scene.display,
-                                   hdr_exposures=pixel[2]) if pixel else result.scores
-            against = _masked_scores(scores)
+            against = _equal_time_scores(pixel, result, scene)
             against["at_floor"] = metrics.at_floor(against["psnr_masked"], floors["ladder"])
             entries.append({"method": method.name, "params": dict(method.params), "fresnel": fresnel,
                             "label": label, "slug": slug, "seconds": result.seconds, "timing": result.timing,
@@ -141,8 +139,7 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
         errormaps.write_map(folder / f"{slug}.flip.png", flip_map, kind="flip")
         errormaps.write_map(folder / f"{slug}.absdiff.png", diff, kind="absdiff", vmax=vmax)
     for entry in entries:           # figures with colour bars, for the cube-map methods
-        errormaps.write_figure(folder / f"{entry['slug']}.flip.figure.png", diffs[entry["slug"]][0], kind="flip",
-                               title=f"{scene.name}: {entry['label']}")
+        errormaps.write_figure(folder / f"{entry['slug']}.flip.figure.png", diffs[entry["slug"]][0], kind="flip")
     errormaps.write_colorbar(folder / "flip.colorbar.png", kind="flip")
     errormaps.write_colorbar(folder / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
     if mask is not None:
@@ -192,8 +189,15 @@ def _pixel_integral(results: Sequence[engine.CaseResult]) -> tuple | None:
     return path.reference_image, path.mask, None if recorded is None else metrics.HdrFlipExposures(**recorded)
 
 
-def _masked_scores(scores: dict) -> dict[str, float]:
-    return {f"{name}_masked": scores[f"{name}_masked"] for name in metrics.METRIC_NAMES}
+def _equal_time_scores(pixel: tuple | None, result: engine.CaseResult, scene) -> dict[str, float]:
+    """The two scores the equal-time table and charts set against path tracing (``charts.CHART_METRICS``:
+    masked PSNR and FLIP), against the ladder's pixel-integral reference where it is not the methods' own
+    (``pixel``), else the case's own."""
+    if pixel is None or not result.ok or not np.isfinite(result.image).all():
+        return {name: result.scores.get(name, math.nan) for name in charts.CHART_METRICS}
+    image_true, mask = pixel[0], pixel[1]
+    return {"psnr_masked": metrics.psnr(image_true, result.image, mask=mask, display=scene.display),
+            "flip_masked": metrics.flip(image_true, result.image, mask=mask, display=scene.display)}
 
 
 def _against_pixel(entries: Sequence[dict]) -> list[dict]:

@@ -16,9 +16,12 @@ All files are written atomically (:func:`envmap_core.files.write_atomic`).
 
 from __future__ import annotations
 
+import functools
+
 import imageio.v3 as iio
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from envmap_core.files import write_atomic
 from matplotlib.figure import Figure   # not pyplot: no GUI backend, no global state
@@ -102,13 +105,23 @@ def write_colorbar(path, *, kind: str, vmax: float = 1.0, width_px: int = 320) -
 def write_figure(path, values, *, kind: str, vmax: float = 1.0, title: str = "") -> None:
     """Write the false-colour map of ``values`` [H, W] beside a vertical colour bar (PNG or SVG).
 
-    The map is drawn with nearest-neighbour interpolation at about its own resolution (at least
-    3 inches high).
+    The map is drawn with nearest-neighbour interpolation, at least 300 px (3 inches) high. An
+    untitled PNG is composed from arrays: the map magnified by a whole factor beside the colour bar
+    drawn once per kind, scale and height (:func:`_vertical_bar`), as the report writes one per method
+    and scene; a title or SVG is a matplotlib figure of its own.
     """
     cmap_name, label = _check_kind(kind)
     values = np.asarray(values, np.float64)
-    false_colour(values, kind=kind, vmax=vmax)        # validates
+    rgb = false_colour(values, kind=kind, vmax=vmax)        # validates
     height, width = values.shape
+    if not title and str(path).lower().endswith(".png"):
+        factor = max(1, -(-300 // height))
+        big = np.repeat(np.repeat(rgb, factor, axis=0), factor, axis=1)
+        bar = _vertical_bar(kind, float(vmax), big.shape[0])
+        gap = np.full((big.shape[0], 8, 3), 255, np.uint8)
+        composed = np.ascontiguousarray(np.concatenate([big, gap, bar], axis=1))
+        write_atomic(path, lambda temporary: iio.imwrite(temporary, composed, extension=".png"))
+        return
     inches = max(3.0, height / 100)
     figure = Figure(figsize=(inches * width / height + 1.3, inches + (0.35 if title else 0.1)), dpi=100,
                     layout="constrained")
@@ -119,3 +132,29 @@ def write_figure(path, values, *, kind: str, vmax: float = 1.0, title: str = "")
         axes.set_title(title, fontsize=9)
     figure.colorbar(shown, ax=axes, label=label, shrink=0.9)
     write_atomic(path, lambda temporary: figure.savefig(temporary))
+
+
+@functools.lru_cache(maxsize=32)
+def _vertical_bar(kind: str, vmax: float, height_px: int) -> np.ndarray:
+    """uint8 [height_px, W, 3]: the colour bar of ``kind`` over [0, vmax], vertical, with ticks and label."""
+    cmap_name, label = _check_kind(kind)
+    figure = Figure(figsize=(1.2, height_px / 100), dpi=100)
+    axes = figure.add_axes((0.12, 0.05, 0.18, 0.9))
+    gradient = np.linspace(0.0, vmax, 256)[:, None]
+    axes.imshow(gradient, aspect="auto", cmap=cmap_name, origin="lower", extent=(0.0, 1.0, 0.0, vmax),
+                vmin=0.0, vmax=vmax)
+    axes.set_xticks([])
+    ticks = np.linspace(0.0, vmax, 5)
+    axes.yaxis.tick_right()
+    axes.set_yticks(ticks, [_format_vmax(t) for t in ticks], fontsize=7)
+    axes.yaxis.set_label_position("right")
+    axes.set_ylabel(label, fontsize=7)
+    canvas = FigureCanvasAgg(figure)
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    bar = rgba[..., :3].copy()
+    if bar.shape[0] != height_px:          # the figure's pixel height rounds: pad or crop to the map's
+        bar = np.concatenate([bar, np.full((max(0, height_px - bar.shape[0]), bar.shape[1], 3), 255, np.uint8)])[
+            :height_px]
+    bar.flags.writeable = False
+    return bar
