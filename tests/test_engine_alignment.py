@@ -52,11 +52,13 @@ def engines():
         if os.environ.get("CI", "").lower() in ("true", "1", "yes"):
             pytest.fail(f"web engines unavailable in CI: {reason}")
         pytest.skip(f"web engines unavailable: {reason}")
-    before = set(registry.names())
+    before = set(registry.names())           # the entry point has registered them (loading them into the registry)
+    added = [m.name for m in webgl.METHODS if m.name not in before]
     for method in webgl.METHODS:
-        registry.register(method, replace=True)
+        if method.name in added:
+            registry.register(method)
     yield
-    for name in {m.name for m in webgl.METHODS} - before:     # the other tests see the registry as it was
+    for name in added:                       # the other tests see the registry as it was, the same objects
         registry.unregister(name)
 
 

@@ -8,7 +8,9 @@
 - :mod:`~compare.engine.selection`: what a run measures (settings, scene files, method variants);
 - :mod:`~compare.engine.executors`: where cases run (this process or a Dask cluster);
 - :mod:`~compare.engine.timing`: the frame clock, the path-tracing ladder and equal-time comparisons;
-- :mod:`~compare.engine.progress`: the progress bar of a run.
+- :mod:`~compare.engine.progress`: the progress bar of a run;
+- :mod:`~compare.engine.profile`: where a run's wall time went, by phase and by scene or sweep;
+- :mod:`~compare.engine.case_cache`: the case results a rerun reads back instead of making them.
 
 The names of :mod:`~compare.engine.run` are the package's: ``engine.run_cases``, ``engine.MethodCase``.
 """
