@@ -727,17 +727,22 @@ FUZZ_PARAMS = {"distance_map": ("face_size=8",), "glossy": ("levels=2", "samples
 METHODS_PER_SCENE = 1      # the full product (every method on every scene) takes ~0.25 s more per method and scene
 
 
-def method_pairs(turn: int, per_scene: int = METHODS_PER_SCENE) -> list[tuple[str, str]]:
-    """The (method, Fresnel mode) pairs the ``turn``-th accepted scene renders with.
-
-    Pair p = turn * per_scene + i is method ``p mod M`` of the registry and mode ``(p div M) mod 3``:
-    ``3 M / per_scene`` accepted scenes try every registered method in every Fresnel mode.
-    """
+def fuzz_pairs() -> list[tuple[str, str]]:
+    """Every (method, Fresnel mode) pair the fuzzing must try: each cube-map method in every mode, each
+    engine once (it weighs its own Fresnel: the mode changes nothing there)."""
     from envmap_core import methods
     from envmap_core.shading import FRESNEL_MODES
     names = methods.names()
-    return [(names[p % len(names)], FRESNEL_MODES[(p // len(names)) % len(FRESNEL_MODES)])
-            for p in range(turn * per_scene, (turn + 1) * per_scene)]
+    return [(name, mode) for mode in FRESNEL_MODES for name in names if not methods.get(name).is_engine] + \
+        [(name, "exact") for name in names if methods.get(name).is_engine]
+
+
+def method_pairs(turn: int, per_scene: int = METHODS_PER_SCENE) -> list[tuple[str, str]]:
+    """The (method, Fresnel mode) pairs the ``turn``-th accepted scene renders with: pair
+    p = turn * per_scene + i is :func:`fuzz_pairs` [p mod P], so ``P / per_scene`` accepted scenes try
+    them all."""
+    pairs = fuzz_pairs()
+    return [pairs[p % len(pairs)] for p in range(turn * per_scene, (turn + 1) * per_scene)]
 
 
 def _every_method(call, path: Path, cube: Path, read_image, tally: RenderTally) -> str | None:
@@ -845,7 +850,7 @@ def test04_render_mutants_are_many_deterministic_and_both_accepted_and_refused(t
     assert 0.3 * len(RENDER_MUTANTS) < accepted < 0.8 * len(RENDER_MUTANTS)
 
 
-def _render_fuzz(mutants_, tmp_path, capsys, monkeypatch):
+def _render_fuzz(mutants_, tmp_path, capsys, monkeypatch, *, every_engine_renders: bool):
     folder = make_workspace(tmp_path / "fuzz")
     tally, problems = run_render_fuzz(mutants_, folder, capsys, monkeypatch)
     with capsys.disabled():
@@ -861,18 +866,21 @@ def _render_fuzz(mutants_, tmp_path, capsys, monkeypatch):
     accepted = tally.rendered + tally.refused_by_groundtruth
     tried = sum(tally.method_rendered.values()) + sum(tally.method_refused.values())
     assert tried == accepted * METHODS_PER_SCENE
-    assert tally.pairs == {(m, f) for m in methods.names() for f in FRESNEL_MODES}, tally.pairs
-    assert set(tally.method_rendered) == set(methods.names()), tally.method_rendered
+    assert tally.pairs == set(fuzz_pairs()), set(fuzz_pairs()) - tally.pairs
+    # every method rendered some: on the quick corpus an engine meets one scene, which may be one it refuses
+    # (test_renderable test05 renders each on drawn scenes); on the whole corpus every engine too
+    must_render = {m for m in methods.names() if every_engine_renders or not methods.get(m).is_engine}
+    assert must_render <= set(tally.method_rendered), must_render - set(tally.method_rendered)
     return tally
 
 
 def test05_quick_render_fuzz_every_file_is_refused_in_one_line_or_renders_finite(tmp_path, capsys, monkeypatch):
-    _render_fuzz(QUICK_RENDER_MUTANTS, tmp_path, capsys, monkeypatch)
+    _render_fuzz(QUICK_RENDER_MUTANTS, tmp_path, capsys, monkeypatch, every_engine_renders=False)
 
 
 @pytest.mark.slow
 def test06_render_fuzz_of_at_least_1000_files(tmp_path, capsys, monkeypatch):
-    tally = _render_fuzz(RENDER_MUTANTS, tmp_path, capsys, monkeypatch)
+    tally = _render_fuzz(RENDER_MUTANTS, tmp_path, capsys, monkeypatch, every_engine_renders=True)
     assert tally.tried >= 1000
 
 
