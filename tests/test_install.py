@@ -90,8 +90,10 @@ def test02_installed_commands_run_from_another_folder(installed, tmp_path):
     image = read_image(work / "teapot.exr")
     assert image.shape == (36, 48, 3) and np.isfinite(image).all() and image.std() > 0.01
     # report --quick on shipped files by their installed paths: a scene, and a sweep with its base scene
+    # the wheel carries the engines' pages, not their npm packages (`npm ci` in the installed
+    # compare/engines/web): outside CI the report goes on without the engines and says so in one line
     result = _run([bin_dir / "envmap-compare", "report", "--quick", shipped / "teapot_mirror.toml",
-                   "--sweeps", shipped / "sweeps" / "offset.toml"], cwd=work)
+                   "--sweeps", shipped / "sweeps" / "offset.toml"], cwd=work, CI="")
     index = work / "reports" / "latest" / "index.html"
     assert result.stdout.strip().splitlines()[-1] == f"report: {Path('reports/latest/index.html')}"
     assert index.is_file()
@@ -99,6 +101,8 @@ def test02_installed_commands_run_from_another_folder(installed, tmp_path):
     assert [s["name"] for s in document["scenes"]] == ["teapot_mirror"]
     assert [s["name"] for s in document["sweeps"]] == ["offset"]
     assert all(m["psnr"] is not None and np.isfinite(m["psnr"]) for s in document["scenes"] for m in s["methods"])
+    assert len(document["notes"]) == 1 and document["notes"][0].startswith("engines unavailable (three_standard")
+    assert "npm ci in" in document["notes"][0]
     # with no scene arguments the report takes every shipped scene and sweep from the package (the
     # whole `report --quick` takes minutes: run by hand, see the module docstring)
     listed = _run([bin_dir / "python", "-c", "from compare import cli; from compare.engine import selection; "
@@ -122,8 +126,13 @@ def test03_installed_check_finds_the_shipped_baseline_from_another_folder(instal
     assert baseline.read_text() == (REPO / "reports" / "thresholds.toml").read_text()
     shipped = Path(_run([bin_dir / "python", "-c", "import envmap_core.resources as r; print(r.shipped_dir())"],
                         cwd=tmp_path).stdout.strip())
-    result = _run([bin_dir / "envmap-compare", "check", "--quick", shipped / "flat_mirror.toml"], cwd=tmp_path)
+    # without the engines' npm packages (the wheel does not carry them) their entries are a warning, exit 1
+    result = _run([bin_dir / "envmap-compare", "check", "--quick", shipped / "flat_mirror.toml"], cwd=tmp_path,
+                  expect=1)
     assert "flat_mirror" in result.stdout and not (tmp_path / "reports" / "thresholds.toml").exists()
+    problems = [line for line in result.stdout.splitlines() if line.startswith(("WARN: ", "FAIL: "))]
+    assert len(problems) == 1 and problems[0].startswith("WARN: engines unavailable (") and \
+        problems[0].endswith("their entries are not checked"), problems
     refused = _run([bin_dir / "envmap-compare", "check", "--quick", "--update", shipped / "flat_mirror.toml"],
                    cwd=tmp_path, expect=2)
     assert refused.stderr.count("\n") == 1 and "--thresholds FILE" in refused.stderr
