@@ -7,8 +7,10 @@ roughness-0 mirror ball under a distant environment at >= 30 dB masked against `
 (the engines prefilter and approximate the DFG; both methods reflect about the same normals). The
 plausible bugs: a face handed to an engine flipped, the faces in a mirrored order, a mirrored axis
 (three's CubeTexture is mirrored in x against the OpenGL table), gamma or tone mapping in the
-readback, rows read bottom-up. The last tests corrupt the export (one face flipped, the x axis
-mirrored) and assert the scores fall below the thresholds: the thresholds catch what they guard.
+readback, rows read bottom-up. A glass ball of matched index (ior 1) must show the environment straight
+through, inside its rim, at >= 45 dB (the glass engines' refraction lookups). The corruption tests alter the
+export (one face flipped, the x axis mirrored) and assert the scores fall below the thresholds: the
+thresholds catch what they guard.
 
 Needs headless Chromium, Playwright and the pinned engines (``npm ci`` in compare/engines/web, as
 ``./run`` does); skipped without them, except in CI (CI=true), where they are installed.
@@ -145,3 +147,51 @@ def test03_a_corrupted_export_fails_the_alignment(background, mirror_ball, corru
     if corrupt is _mirror_x:       # the ball reflects mostly +Z and the sides: a flipped -Z face barely shows in it
         _, masked = _scores(mirror_ball, method, ss=2)
         assert masked < MIRROR_DB, f"{method} with {corrupt.__name__}: mirror ball still {masked:.1f} dB"
+
+
+GLASS_DB = 45.0
+MATCHED_GLASS = scene_toml(
+    {"type": "glass", "ior": 1.0},
+    description="alignment: a glass ball of the surrounding medium's index (ior 1: no refraction) under a smooth "
+                "distant environment",
+    camera={"origin": [0.3, 0.4, 4.0], "target": [0.0, 0.0, 0.0], "fov": 45.0}, resolution=(64, 64),
+    environment={"kind": "distant", "procedural": "gradient", "face_size": 256}, name="sphere", tessellation=64)
+
+
+@pytest.fixture(scope="module")
+def matched_glass(tmp_path_factory):
+    return _scene(tmp_path_factory, MATCHED_GLASS, "alignment_matched_glass")
+
+
+def _inside_glass(scene, method: str) -> float:
+    """Masked PSNR of ``method`` against per_pixel_eye without Fresnel, on the ball's mask eroded by 8 px."""
+    from scipy import ndimage
+    renderer = Renderer(scene)
+    ours = renderer.render("per_pixel_eye", ss=2, fresnel="none")
+    theirs = renderer.render(method, ss=2)
+    inner = ndimage.binary_erosion(ours.mask, iterations=8)
+    assert inner.sum() > 200, inner.sum()
+    return metrics.psnr(ours.image, theirs.image, mask=inner)
+
+
+@pytest.mark.parametrize("method", ["babylon_refraction", "three_transmission"])
+def test04_glass_of_matched_index_shows_the_environment_straight_through(matched_glass, method):
+    """A ball of glass at ior 1 bends nothing: inside it (the mask eroded by 8 px: away from the rim, where
+    both engines keep Schlick's (1 - cos)^5 term at F0 = 0) each engine's transmitted image is the
+    environment along the view ray, per_pixel_eye with no Fresnel, at >= 45 dB. Measured: Babylon 61.7
+    dB, three 50.2 dB (its screen-space transmission resamples the rendered background); on the whole
+    mask, rim included, 29.7 and 32.4 dB. Bugs caught: a refraction texture of another orientation than
+    the background's (Babylon samples the cube along the refracted ray), the glass's thickness or ior
+    mis-exported (three offsets the lookup along the refracted ray by the thickness)."""
+    masked = _inside_glass(matched_glass, method)
+    assert masked >= GLASS_DB, f"{method}: matched-index glass {masked:.1f} dB inside < {GLASS_DB} dB"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["babylon_refraction", "three_transmission"])
+def test05_a_mirrored_export_fails_the_glass_alignment(matched_glass, corrupted_export, method):
+    """test04's threshold catches the environment mirrored in x in the export (what the engines read):
+    measured 15.3 dB inside for both engines, against 61.7 and 50.2 uncorrupted."""
+    corrupted_export(_mirror_x)
+    masked = _inside_glass(matched_glass, method)
+    assert masked < GLASS_DB, f"{method}: the mirrored export still scores {masked:.1f} dB inside"
