@@ -13,7 +13,8 @@ An entry is keyed by the SHA-256 of everything the result depends on (:func:`cas
 - the case: its kind and fields (the scene's digest, :func:`envmap_core.scene.scene_digest`, which
   covers every file the scene references, and its display transform, which the digest leaves out;
   the method spec, the Fresnel mode, the sub-pixel grid, the frames; a path case's spp and seed);
-- the reference it is scored against: the ground-truth cache's key(s) and its HDR-FLIP range;
+- the reference it is scored against: its identity (:attr:`Reference.key <compare.engine.cases.GridReference.key>`:
+  kind, grid or spp, seeds, the mask's grid) and the ground-truth cache's key(s), which name the variant;
 - :func:`code_digest`: the source of every module that makes or scores an image (``envmap_core``,
   ``compare.truth``, ``compare.engine``, ``compare.scoring``, ``compare.engines`` with the engines' pages
   and their npm lock file), and the versions of the libraries; so a change of code is a miss, never a
@@ -53,7 +54,6 @@ from envmap_core.scene import scene_digest
 
 from compare.engine.cases import Case, MethodCase, PathCase
 from compare.scoring import display as display_transform
-from compare.truth import cache as truth_cache
 
 __all__ = ["FORMAT", "FOLDER", "case_key", "code_digest", "cacheable", "load", "store"]
 
@@ -104,22 +104,19 @@ def _machine() -> dict[str, Any]:
 
 def case_key(case: Case, reference_info: dict, *, exclusive: bool) -> str:
     """Hex SHA-256 of what ``case``'s result depends on (module docstring); ``reference_info`` is the
-    reference's info as the engine recorded it (its cache ``key`` and ``hdr_flip_exposures``)."""
+    reference's info as the engine recorded it (its ground-truth cache ``key``, which names the Mitsuba
+    variant too)."""
     fields = {"kind": type(case).__name__, "scene": scene_digest(case.scene),
               "display": display_transform.to_dict(case.scene.display), "flip_map": case.flip_map,
-              "reference": {"key": reference_info.get("key"), "mask_ss": reference_info.get("ss"),
-                            "hdr_flip_exposures": reference_info.get("hdr_flip_exposures")}}
+              "reference": list(case.reference.key), "truth": reference_info.get("key")}
     if isinstance(case, MethodCase):
         fields.update(method=case.method.name, params=[list(p) for p in case.method.params], fresnel=case.fresnel,
                       ss=case.ss, frames=case.frames)
-        timed = case.timed
     else:
         fields.update(spp=case.spp, seed=case.seed)
-        timed = case.timed
-    if timed:
+    if case.timed:
         fields.update(machine=_machine(), exclusive=exclusive)
-    payload = {"format": FORMAT, "case": fields, "code": code_digest(),
-               "truth_code": truth_cache.code_digest()}
+    payload = {"format": FORMAT, "case": fields, "code": code_digest()}
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -143,14 +140,15 @@ def load(cache_dir: str | os.PathLike, key: str) -> dict | None:
         with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
             image, mask = arrays["image"], arrays["mask"]
             flip = arrays["flip"] if "flip" in arrays.files else None
-    except (OSError, ValueError, KeyError):
+        scores = {name: float(value) for name, value in info["scores"].items()}
+        timing = dict(info["timing"])
+        nonfinite, nonfinite_reference = int(info["nonfinite"]), int(info["nonfinite_reference"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
-    scores = {name: float(value) for name, value in info["scores"].items()}
-    timing = dict(info["timing"])
     if timing:
         timing.update(cached=True, measured=info.get("created"))
     return {"image": image, "mask": mask, "flip": flip, "scores": scores, "timing": timing,
-            "nonfinite": int(info["nonfinite"]), "nonfinite_reference": int(info["nonfinite_reference"])}
+            "nonfinite": nonfinite, "nonfinite_reference": nonfinite_reference}
 
 
 def store(cache_dir: str | os.PathLike, key: str, result: dict) -> None:
