@@ -88,12 +88,10 @@ function captureProbes(scene, root, size) {
         if (!node.isMesh || node.userData.envmapKind !== "mirror") return;
         let probe = probes.get(node.uuid);
         if (probe && probe.size === size) return;                  // captured: the scene is static
-        if (!probe || probe.size !== size) {
-            if (probe) { probe.target.dispose(); if (probe.pmremTarget) probe.pmremTarget.dispose(); }
-            const target = new THREE.WebGLCubeRenderTarget(size, { type: THREE.FloatType, generateMipmaps: false });
-            probe = { size, target, camera: new THREE.CubeCamera(0.001, 1e4, target), pmremTarget: null };
-            probes.set(node.uuid, probe);
-        }
+        if (probe) { probe.target.dispose(); if (probe.pmremTarget) probe.pmremTarget.dispose(); }
+        const target = new THREE.WebGLCubeRenderTarget(size, { type: THREE.FloatType, generateMipmaps: false });
+        probe = { size, target, camera: new THREE.CubeCamera(0.001, 1e4, target), pmremTarget: null };
+        probes.set(node.uuid, probe);
         const box = new THREE.Box3().setFromObject(node);
         box.getCenter(probe.camera.position);
         node.visible = false;
