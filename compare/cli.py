@@ -222,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
                                   "(default: deterministic, or path for a scene with rough mirrors, which the "
                                   "deterministic integrator cannot render)")
     groundtruth.add_argument("--spp", type=int, default=None, help="samples per pixel (path)")
+    groundtruth.add_argument("--sampler", choices=("independent", "ldsampler"), default=None,
+                             help="the path integrator's sampler (default: independent; ldsampler, the "
+                                  "scrambled low-discrepancy sequence the report's path-traced references use, "
+                                  "takes a power of four as --spp)")
     groundtruth.add_argument("--ss", type=int, default=None, help="sub-pixel grid (deterministic)")
     groundtruth.add_argument("--variant", default=None, choices=("llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"),
                              help="Mitsuba variant (default: llvm_ad_rgb)")
@@ -523,7 +527,8 @@ def _cmd_groundtruth(args) -> int:
     scene = load_scene(args.scene)
     if args.integrator is None:
         args.integrator = "path" if has_rough_surfaces(scene) else "deterministic"
-    result = render_cached(scene, integrator=args.integrator, ss=args.ss, spp=args.spp,
+    sampler = {} if args.sampler is None else {"sampler": args.sampler}
+    result = render_cached(scene, integrator=args.integrator, ss=args.ss, spp=args.spp, **sampler,
                            variant=args.variant, cache=_cache_dir(args), use_cache=not args.no_cache)
     write_image(args.output, result.image)
     width, height = scene.camera.resolution

@@ -23,7 +23,7 @@ from envmap_core import methods as registry
 from small_scenes import SWEEP_BASE, scene_toml, sweep_toml
 
 TINY = ReportSettings(width=16, ss=1, ladder_spp=(1, 4), quick=True, methods=(registry.spec("per_pixel_eye"),),
-                      pixel_ss=2, reference_spp=8)
+                      pixel_ss=2, reference_spp=16)
 SCENES = {"ball": "mirror", "rough": {"type": "mirror", "roughness": 0.3}}
 
 

@@ -41,6 +41,7 @@ from envmap_core.methods import MethodSpec
 from envmap_core.scene import Scene, scene_digest
 
 from compare.engine.timing import ENGINE_FRAMES, MIN_FRAMES
+from compare.errors import InputError
 from compare.truth import groundtruth
 
 __all__ = ["GridReference", "PixelIntegral", "PathReference", "Reference", "MethodCase", "PathCase", "ImageCase",
@@ -131,25 +132,35 @@ class PathReference:
     (at least two), their mean; their spread is its own error.
 
     The path tracer integrates each pixel's area over the scene's triangles with every light
-    path. ``mask_ss`` is only the sub-pixel grid of the object mask the scores use (the cube-map
-    renderer's coverage; the methods' grid).
+    path, drawing its numbers from ``sampler`` (:data:`compare.truth.groundtruth.SAMPLERS`; the
+    default, Mitsuba's scrambled low-discrepancy sequence, reaches a given floor with a quarter of
+    the independent sampler's samples or fewer, and its seeds' spread still states its error:
+    tests/test_path_reference.py). ``mask_ss`` is only the sub-pixel grid of the object mask the
+    scores use (the cube-map renderer's coverage; the methods' grid).
     """
     scene: Scene
     spp: int
     seeds: tuple[int, ...]
     mask_ss: int = 1
+    sampler: str = "ldsampler"
     integrator: ClassVar[str] = "path"
 
     def __post_init__(self):
         object.__setattr__(self, "seeds", tuple(self.seeds))
         if isinstance(self.spp, bool) or not isinstance(self.spp, int) or self.spp < 1:
             raise ValueError(f"spp must be an integer >= 1, got {self.spp!r}")
+        if self.sampler not in groundtruth.SAMPLERS:
+            raise ValueError(f"sampler must be one of {', '.join(groundtruth.SAMPLERS)}, got {self.sampler!r}")
+        try:
+            groundtruth.check_spp(self.spp, self.sampler)
+        except InputError as error:
+            raise ValueError(str(error)) from None
         _check_seeds(self.seeds, "seeds")
         _check_ss(self.mask_ss, "mask_ss", largest=None)
 
     @property
     def key(self) -> tuple:
-        return (scene_digest(self.scene), "path", self.spp, self.seeds, self.mask_ss)
+        return (scene_digest(self.scene), "path", self.spp, self.seeds, self.mask_ss, self.sampler)
 
 
 Reference = Union[GridReference, PixelIntegral, PathReference]

@@ -124,10 +124,12 @@ def _reference(reference: Reference, use_cache: bool, cache_dir: str | None):
 
     if isinstance(reference, PathReference):
         mask = _object_mask(reference.scene, reference.mask_ss)
-        entries = [cached(integrator="path", spp=reference.spp, seed=seed) for seed in reference.seeds]
+        entries = [cached(integrator="path", spp=reference.spp, seed=seed, sampler=reference.sampler)
+                   for seed in reference.seeds]
         image, images = _mean(entries)
         # the path tracer renders the scene's triangles and counts every path
-        info = {"integrator": "path", "spp": reference.spp, "seeds": list(reference.seeds), "ss": None,
+        info = {"integrator": "path", "spp": reference.spp, "seeds": list(reference.seeds),
+                "sampler": reference.sampler, "ss": None,
                 "geometry": "mesh", "paths": "all", "floor": f"from the spread of {len(entries)} seeds",
                 **_sources(entries), "noise_floor_psnr": metrics.noise_floor_psnr(images, mask=mask,
                                                                                  display=reference.scene.display)}

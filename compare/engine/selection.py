@@ -40,7 +40,7 @@ class ReportSettings:
     quick: bool = False
     methods: tuple[MethodSpec, ...] | None = None           # None: every registered method
     timing: str = "exclusive"                               # "exclusive" | "shared" (engine.TIMING_POLICIES)
-    reference_spp: int = 4096                               # rough scenes: path-traced reference, spp per seed
+    reference_spp: int = 1024                               # rough scenes: path-traced reference (ldsampler), spp per seed
     reference_seeds: tuple[int, ...] = (1000, 1001)         # its independent seeds (their spread: its error)
     # the ladder's reference, the pixel integral path tracing converges to: the deterministic integrator's
     # stratified renders on this finer grid, one per jitter seed, their mean (None: the methods' own grid)
@@ -66,7 +66,7 @@ class ReportSettings:
 # 6.0 from 256 to 1024 against it, against the fixed ss 4 grid 3.1 and 0.2; against a fixed ss 16 grid
 # 11.2 and 3.6 (fixed grids alias alike in every pixel)
 FULL = ReportSettings(width=192, ss=4)
-QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, reference_spp=2048)
+QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True)
 
 
 

@@ -63,9 +63,22 @@ Two integrators, on the scene that :func:`compare.truth.translate.scene_dict` tr
         light alone (a cube-map render still shows the entry reflection on top of it).
 
 ``"path"``
-    Mitsuba's ``path`` integrator with ``spp`` samples per pixel (independent sampler, box
-    filter), ``max_depth`` as above and ``rr_depth = max_depth`` (no Russian roulette), rendered
-    in passes of at most ~4M samples and averaged.
+    Mitsuba's ``path`` integrator with ``spp`` samples per pixel (box filter), ``max_depth`` as
+    above and ``rr_depth = max_depth`` (no Russian roulette), with one of two samplers
+    (:data:`SAMPLERS`):
+
+    ``"independent"`` (the default)
+        Independent uniform random numbers, what a user's path tracer draws; rendered in passes
+        of at most ~4M samples (each its own seed, :func:`pass_seed`) and averaged.
+    ``"ldsampler"``
+        Mitsuba's low-discrepancy sampler: per pixel a (0, 2)-sequence, randomly scrambled and
+        permuted by the seed (Kollig and Keller 2002). Each seed's render is an unbiased estimate
+        of the same pixel integral, and two seeds' renders are independent, so their spread still
+        states the error; for the rough reflections here it is far smaller than the independent
+        sampler's at the same count (rough_floor at 192 px: 1,024 samples reach a 54.6 dB floor
+        where 4,096 independent ones reach 51.9). ``spp`` must be a power of four (the sequence's
+        square grid: :func:`check_spp`), and the render is one ``mi.render`` call (one wavefront of
+        at most 2^32 samples on LLVM), so that each pixel's sequence is never restarted by a new seed.
 
 A rough mirror (``roughness > 0``, Mitsuba's ``roughconductor``) has no delta lobe: only ``path``
 renders it (``deterministic`` refuses such scenes with an :class:`InputError` rather than
@@ -101,11 +114,13 @@ from compare.truth.translate import DISTANT_MODES, ENV_WALL_PREFIX, GEOMETRIES, 
 from compare.truth.variants import select_variant, use_variant
 
 __all__ = ["render", "trace_rays", "default_max_depth", "pass_seed", "pass_counts", "MAX_SEED", "resolve_settings",
+           "SAMPLERS", "check_spp",
            "rough_objects", "INTEGRATORS", "PATHS", "MAX_SS", "DEFAULT_SS", "DEFAULT_SPP", "DEFAULT_EPS",
            "MIRROR_BOUNCES", "GLASS_BOUNCES"]
 
 INTEGRATORS = ("deterministic", "path")
 PATHS = ("all", "two_transmissions", "two_transmissions_only")   # path sets the deterministic integrator follows
+SAMPLERS = ("independent", "ldsampler")   # the path integrator's samplers (module docstring)
 _REFLECTED = 3                         # two_transmissions: the stage of a path reflected at the first hit
 MAX_SS = 64               # the largest sub-pixel grid the deterministic integrator takes
 DEFAULT_SS = 6            # sub-pixel grid of the deterministic integrator: >= 49.9 dB against path at 4096 spp
@@ -155,7 +170,7 @@ def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = 
            spp: int | None = None, seed: int = 0, max_depth: int | None = None,
            geometry: str = "mesh", distant: str = "auto", variant: str | None = None,
            eps: float = DEFAULT_EPS, paths: str = "all", jitter: int | None = None,
-           progress: Callable[[float], None] | None = None) -> np.ndarray:
+           sampler: str = "independent", progress: Callable[[float], None] | None = None) -> np.ndarray:
     """Render the scene's ground truth with Mitsuba.
 
     Parameters
@@ -186,6 +201,8 @@ def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = 
     jitter : int, keyword-only
         ``deterministic``: the seed of the stratified jitter within each sub-pixel cell (module
         docstring); None (the default): the cells' centres, the fixed grid.
+    sampler : {"independent", "ldsampler"}, keyword-only
+        The ``path`` integrator's sampler (module docstring); not used by ``deterministic``.
     progress : callable, keyword-only
         Called with the fraction done, in [0, 1].
 
@@ -203,11 +220,14 @@ def render(scene: Scene, *, integrator: str = "deterministic", ss: int | None = 
     """
     settings = resolve_settings(scene, integrator=integrator, ss=ss, spp=spp, seed=seed, max_depth=max_depth,
                                 geometry=geometry, distant=distant, variant=variant, eps=eps, paths=paths,
-                                jitter=jitter)
+                                jitter=jitter, sampler=sampler)
     use_variant(settings["variant"], integrator=integrator)
     mi_scene = mi.load_dict(scene_dict(scene, geometry=geometry, distant=distant, max_depth=settings["max_depth"],
-                                       spp=settings["spp"] or 1, seed=settings["seed"] or 0))
+                                       spp=settings["spp"] or 1, seed=settings["seed"] or 0,
+                                       sampler=settings["sampler"] or "independent"))
     if integrator == "path":
+        if settings["sampler"] == "ldsampler":
+            return _render_sequence(mi_scene, settings["spp"], settings["seed"], progress)
         return _render_path(mi_scene, settings["spp"], settings["seed"], progress)
     return _render_deterministic(scene, mi_scene, settings["ss"], settings["max_depth"], settings["eps"],
                                  settings["paths"], progress, settings["jitter"])
@@ -260,10 +280,11 @@ def trace_rays(scene: Scene, origins: np.ndarray, directions: np.ndarray, *, max
 def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int | None = None,
                      spp: int | None = None, seed: int = 0, max_depth: int | None = None,
                      geometry: str = "mesh", distant: str = "auto", variant: str | None = None,
-                     eps: float = DEFAULT_EPS, paths: str = "all", jitter: int | None = None) -> dict:
+                     eps: float = DEFAULT_EPS, paths: str = "all", jitter: int | None = None,
+                     sampler: str = "independent") -> dict:
     """The settings :func:`render` will use, every default filled in (a cache key's input).
 
-    Settings an integrator does not use are None (``spp`` and ``seed`` for ``deterministic``,
+    Settings an integrator does not use are None (``spp``, ``seed`` and ``sampler`` for ``deterministic``,
     ``ss``, ``eps``, ``paths`` and ``jitter`` for ``path``), so they do not tell two equal renders apart.
 
     Raises
@@ -287,6 +308,10 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
         if not (isinstance(eps, (int, float)) and 0 <= eps < 1):
             raise InputError(f"eps must be in [0, 1), got {eps!r}")
         _check_paths(paths)
+        if sampler != "independent":
+            raise InputError(f"sampler {sampler!r} is for the path integrator; the deterministic one samples "
+                             f"a fixed or jittered grid")
+        sampler = None
         if jitter is not None and (isinstance(jitter, bool) or not isinstance(jitter, int) or jitter < 0):
             raise InputError(f"jitter must be None or a non-negative integer seed, got {jitter!r}")
         seed = None
@@ -303,6 +328,11 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
             raise InputError(f"paths {paths!r} is for the deterministic integrator; the path one follows all paths")
         if jitter is not None:
             raise InputError("jitter is for the deterministic integrator; the path one samples at random anyway")
+        if sampler not in SAMPLERS:
+            raise InputError(f"unknown sampler {sampler!r} (expected one of {', '.join(SAMPLERS)})")
+        check_spp(spp, sampler)
+        if sampler == "ldsampler":
+            _check_wavefront(scene, spp)
         eps = None
         paths = None
     max_depth = default_max_depth(scene) if max_depth is None else max_depth
@@ -311,7 +341,22 @@ def resolve_settings(scene: Scene, *, integrator: str = "deterministic", ss: int
     variant = select_variant(variant, integrator=integrator)
     return {"integrator": integrator, "ss": ss, "spp": spp, "seed": seed, "max_depth": max_depth,
             "geometry": geometry, "distant": distant, "variant": variant,
-            "eps": None if eps is None else float(eps), "paths": paths, "jitter": jitter}
+            "eps": None if eps is None else float(eps), "paths": paths, "jitter": jitter, "sampler": sampler}
+
+
+def check_spp(spp: int, sampler: str) -> None:
+    """Refuse a sample count ``sampler`` cannot take as it is (:class:`InputError`): ``ldsampler``'s
+    sequence fills a square power-of-two grid, so it takes 4, 16, 64, 256, 1024, ... (Mitsuba would
+    round any other count up, with a warning, and render more samples than asked)."""
+    if sampler == "ldsampler" and (spp < 4 or spp & (spp - 1) or (spp.bit_length() - 1) % 2):
+        raise InputError(f"spp {spp} with the ldsampler must be a power of four (4, 16, 64, 256, 1024, ...)")
+
+
+def _check_wavefront(scene: Scene, spp: int) -> None:
+    """Mitsuba's LLVM backend renders one call as one wavefront of at most 2^32 samples."""
+    width, height = scene.camera.resolution
+    if width * height * spp > 0xFFFFFFFF:
+        raise InputError(f"spp {spp} at {width}x{height} is more than the 2^32 samples one ldsampler render takes")
 
 
 def _check_paths(paths) -> None:
@@ -350,6 +395,15 @@ def _render_path(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
         if progress is not None:
             progress(done / spp)
     return (total / spp).astype(np.float32)
+
+
+def _render_sequence(mi_scene, spp: int, seed: int, progress) -> np.ndarray:
+    """One ``mi.render`` call of ``spp`` samples, so that each pixel's low-discrepancy sequence runs
+    whole (passes with seeds of their own would each restart it)."""
+    image = np.asarray(mi.render(mi_scene, spp=spp, seed=seed), np.float32)[..., :3]
+    if progress is not None:
+        progress(1.0)
+    return np.ascontiguousarray(image)
 
 
 # --------------------------------------------------------------------------- deterministic

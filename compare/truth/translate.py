@@ -69,7 +69,7 @@ _FACE_IDS = ("px", "nx", "py", "ny", "pz", "nz")
 
 
 def scene_dict(scene: Scene, *, geometry: str = "mesh", distant: str = "auto", hide=(),
-               max_depth: int = 6, spp: int = 1, seed: int = 0) -> dict:
+               max_depth: int = 6, spp: int = 1, seed: int = 0, sampler: str = "independent") -> dict:
     """The Mitsuba scene dictionary of ``scene`` (call ``mi.set_variant`` first).
 
     Parameters
@@ -87,6 +87,8 @@ def scene_dict(scene: Scene, *, geometry: str = "mesh", distant: str = "auto", h
     max_depth, spp, seed : int, keyword-only
         The ``path`` integrator's depth (``rr_depth`` is set to the same) and the sampler's
         sample count and seed.
+    sampler : {"independent", "ldsampler"}, keyword-only
+        Mitsuba's sampler plugin (:data:`compare.truth.groundtruth.SAMPLERS`).
 
     Returns
     -------
@@ -132,7 +134,7 @@ def scene_dict(scene: Scene, *, geometry: str = "mesh", distant: str = "auto", h
                 "rfilter": {"type": "box"},
                 "pixel_format": "rgb",
             },
-            "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed)},
+            "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
         },
     }
     # -------------------- Environment --------------------
