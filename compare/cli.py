@@ -17,7 +17,7 @@ Exit codes
 1
     ``report`` and ``sweep``: some cases failed (rendering or scoring raised, twice); the rest is
     written and the failures are listed on stderr. ``report --strict``: also when a scene's claim
-    is false. ``check``: warnings only.
+    is false. ``check``: warnings only. ``fit``: a case scoring the method before or after failed.
 2
     Bad input or usage (one line on stderr); ``scene check``: a file is invalid; ``check``: a case
     is past its fail level, or a case failed to render.
@@ -202,6 +202,33 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--quick", action="store_true", help="the report's quick settings (its reference grid); "
                                                             "else its full ones")
     _add_cache(score)
+
+    fit = _subcommand(commands, "fit", "fit a method's continuous inputs to a scene's truth by gradient descent "
+                                       "and score it before and after",
+                      "Fitted: box_projected and glossy_box, the proxy box (proxy_center, proxy_half_size; from "
+                      "--param, default the environment's box). Adam with a cosine schedule on the masked MSE of "
+                      "linear RGB against the scene's truth; the scores are the report's (psnr_masked, ...).\n\n"
+                      + _examples("fit scenes/room_offset.toml --method box_projected --param proxy_center=0.3,0,0 "
+                                  "--quick",
+                                  "fit scenes/room_furniture.toml --method box_projected --quick --steps 30 --json "
+                                  "--out fit/"))
+    fit.add_argument("scene", type=Path, help="the scene file (TOML)")
+    fit.add_argument("--method", required=True, metavar="METHOD",
+                     help="the method to fit (box_projected, glossy_box), or package.module:attr")
+    fit.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="a parameter of the method as configured, where the fit starts (repeatable), e.g. "
+                          "--param proxy_center=0.3,0,0")
+    _add_plugins(fit)
+    fit.add_argument("--steps", type=int, default=None, metavar="N", help="Adam steps (default 120; 0: score only)")
+    fit.add_argument("--rate", type=float, default=None, metavar="R",
+                     help="the first learning rate, decayed along a cosine (default 0.03; the centre's is R times "
+                          "the box's mean half size, in world units)")
+    fit.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="write the fitted values and the scores before and after to DIR/fit.json")
+    fit.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")
+    fit.add_argument("--quick", action="store_true", help="the report's quick settings (96 px, its reference grid); "
+                                                          "else its full ones")
+    _add_cache(fit)
 
     bench = _subcommand(commands, "bench", "time the cube-map renderer, write JSON",
                         _examples("bench --quick -o bench.json"))
@@ -499,6 +526,28 @@ def _cmd_score(args) -> int:
     return 0
 
 
+def _cmd_fit(args) -> int:
+    import json
+    from envmap_core.scene import load_scene
+    from compare.engine.selection import FULL, QUICK
+    from compare.fit import fit_document, fit_method, format_fit, write_fit
+    (chosen,) = _chosen_methods([args.method], args.param, default_all=False)
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise InputError(f"fit: --out {args.out}: not a folder")
+    options = {k: v for k, v in (("steps", args.steps), ("rate", args.rate)) if v is not None}
+    result = fit_method(load_scene(args.scene), chosen, QUICK if args.quick else FULL, **options,
+                        use_cache=not args.no_cache, cache_dir=_cache_dir(args))
+    path = write_fit(result, args.out) if args.out is not None else None
+    if args.json:
+        print(json.dumps(fit_document(result), indent=2, allow_nan=False))
+    else:
+        print(format_fit(result) + (f"; wrote {path}" if path is not None else ""))
+    failures = [point.error for point in (result.before, result.after, result.default) if point and point.error]
+    for error in failures:
+        print(f"envmap-compare: fit: a case failed: {error}", file=sys.stderr)
+    return 1 if failures else 0
+
+
 def _cmd_bench(args) -> int:
     import json
     from envmap_core.files import write_text
@@ -612,7 +661,7 @@ def _cmd_check(args) -> int:
 
 
 _DISPATCH = {"scene": _cmd_scene, "methods": _cmd_methods, "render": _cmd_render, "score": _cmd_score,
-             "bench": _cmd_bench,
+             "fit": _cmd_fit, "bench": _cmd_bench,
              "groundtruth": _cmd_groundtruth, "report": _cmd_report, "sweep": _cmd_sweep,
              "check": _cmd_check}
 

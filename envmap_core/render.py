@@ -277,19 +277,11 @@ class Renderer:
         mesh = self.device_mesh(hide)
         timings = {}
         start = time.perf_counter()
-        state = self.prepared(chosen)
-        timings["prepare"] = time.perf_counter() - start
+        frame, image, coverage = self._frame_arrays(chosen, ss, fresnel, camera, mesh, timings)
         mark = time.perf_counter()
-        frame = camera_frame(camera or self.scene.camera)
-        gbuffer, backfaces = self._rasterize(chosen, frame, ss, mesh)
-        dr.sync_thread()
-        timings["raster"] = time.perf_counter() - mark
-        mark = time.perf_counter()
-        radiance = self._shade(gbuffer, backfaces, frame, ss, chosen, state, fresnel)
-        image, coverage = _downsample(radiance, backend().Float(gbuffer.mask), frame, ss)
         dr.eval(image, coverage)
         dr.sync_thread()
-        timings["shade"] = time.perf_counter() - mark
+        timings["shade"] += time.perf_counter() - mark
         mark = time.perf_counter()
         height, width = frame.height, frame.width
         image_np = np.stack([channel.numpy() for channel in (image.x, image.y, image.z)], axis=-1)
@@ -300,6 +292,39 @@ class Renderer:
         timings["total"] = time.perf_counter() - start
         return RenderResult(image_np, coverage_np > 0, coverage_np, timings, chosen.name, ss, fresnel,
                             chosen.param_dict())
+
+    def render_arrays(self, method: str | Method | MethodSpec = "per_pixel_eye", ss: int = 1,
+                      fresnel: str = "exact", camera: Camera | None = None, params: dict | None = None, hide=()):
+        """One frame of a drjit method (see :meth:`render`) as unevaluated drjit arrays, no readback.
+
+        Returns ``(image, coverage)``: B.Array3f linear RGB and B.Float coverage of the ``W x H``
+        pixels, row-major (row 0 the top). Inside :func:`envmap_core.backend.differentiable` (and
+        with a renderer built there) they are AD arrays: a loss of them differentiates back to an
+        input of the method's prepared state on which ``dr.enable_grad`` was called.
+        """
+        chosen = check_method(method, fresnel, ss, params)
+        if chosen.method.is_engine:
+            raise ValueError(f"{chosen.name}: an engine renders whole frames outside drjit (no drjit arrays)")
+        _, image, coverage = self._frame_arrays(chosen, int(ss), fresnel, camera, self.device_mesh(hide), {})
+        return image, coverage
+
+    def _frame_arrays(self, chosen: MethodSpec, ss: int, fresnel: str, camera: Camera | None, mesh: DeviceMesh,
+                      timings: dict):
+        """(frame, image B.Array3f, coverage B.Float) of one frame of ``mesh``, unevaluated; ``timings``
+        gets the seconds of "prepare", "raster" and the shading's tracing ("shade")."""
+        start = time.perf_counter()
+        state = self.prepared(chosen)
+        timings["prepare"] = time.perf_counter() - start
+        mark = time.perf_counter()
+        frame = camera_frame(camera or self.scene.camera)
+        gbuffer, backfaces = self._rasterize(chosen, frame, ss, mesh)
+        dr.sync_thread()
+        timings["raster"] = time.perf_counter() - mark
+        mark = time.perf_counter()
+        radiance = self._shade(gbuffer, backfaces, frame, ss, chosen, state, fresnel)
+        image, coverage = _downsample(radiance, backend().Float(gbuffer.mask), frame, ss)
+        timings["shade"] = time.perf_counter() - mark
+        return frame, image, coverage
 
     def _engine_frame(self, chosen: MethodSpec, ss: int, fresnel: str, camera: Camera | None, hide) -> RenderResult:
         """One frame of an engine method (its ``frame`` hook), checked: shapes, dtype, mask."""

@@ -163,8 +163,8 @@ def box_exit_distance(p, d, center, half_size):
         Ray directions, world, non-zero (need not be unit: t is in units of ``|d|``).
     center : B.Array3f
         Box centre, world.
-    half_size : B.Float or float
-        Half the edge length.
+    half_size : B.Float, float or B.Array3f
+        Half the edge length (a cube), or half the edge length along each axis (x, y, z).
 
     Returns
     -------
@@ -172,10 +172,12 @@ def box_exit_distance(p, d, center, half_size):
         The slab method's far distance, clamped at 0.
     """
     B = backend()
+    per_axis = dr.is_array_v(half_size) and dr.size_v(half_size) == 3
     t = None
     for k in range(3):
         dk, pk, ck = d[k], p[k], center[k]
-        wall = dr.select(dk >= 0, ck + half_size, ck - half_size)
+        hk = half_size[k] if per_axis else half_size
+        wall = dr.select(dk >= 0, ck + hk, ck - hk)
         tk = dr.select(dk != 0, (wall - pk) / dk, dr.inf)
         t = tk if t is None else dr.minimum(t, tk)
     return dr.maximum(B.Float(t), 0.0)

@@ -14,9 +14,10 @@
   ``compare/sweeps``      itself, engine, scoring, pages
   ``compare/baseline``    itself, engine, scoring
   ``compare/engines``     itself, scoring, pages (its glTF export: envmap_core only)
+  ``compare/fit``         itself, engine, scoring, pages
   ======================  ==============================================================
 
-  The report, the sweeps and the baseline sit side by side on the engine: none imports another.
+  The report, the sweeps, the baseline and the fit sit side by side on the engine: none imports another.
   The top-level modules (``study``: the main job, ``cli``, ``bench``, ``pages``) sit above.
 - Only ``compare/scoring`` computes a metric (imports scikit-image's metrics or flip-evaluator),
   and only ``compare/truth`` imports Mitsuba.
@@ -32,7 +33,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-FOLDERS = ("truth", "scoring", "engine", "report", "sweeps", "baseline", "engines")
+FOLDERS = ("truth", "scoring", "engine", "report", "sweeps", "baseline", "engines", "fit")
 ALLOWED = {
     "truth": {"truth"},
     "scoring": {"scoring"},
@@ -41,6 +42,7 @@ ALLOWED = {
     "sweeps": {"sweeps", "engine", "scoring", "pages"},
     "baseline": {"baseline", "engine", "scoring"},
     "engines": {"engines", "scoring", "pages"},
+    "fit": {"fit", "engine", "scoring", "pages"},
 }
 ALWAYS = {"errors"}
 

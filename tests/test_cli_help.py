@@ -6,7 +6,7 @@ An example is a line of an ``examples:`` section of a command's ``--help`` that 
 comments dropped) in a temporary folder holding ``scenes/`` (the shipped scenes) and
 ``my_methods.py`` (the plug-in the examples load with ``--plugin my_methods:MINE``, written as the
 README shows one). The examples of the commands that render ray-traced references (report,
-sweep, check, groundtruth, score) or time the renderer (bench) take minutes together and are slow tests;
+sweep, check, groundtruth, score, fit) or time the renderer (bench) take minutes together and are slow tests;
 the others run in seconds. ``score``'s examples score the ``out.exr`` that ``render``'s second
 example writes, made first.
 """
@@ -25,7 +25,7 @@ from envmap_core import methods as registry
 
 REPO = Path(__file__).resolve().parent.parent
 PROG = "envmap-compare"
-SLOW_COMMANDS = {"report", "sweep", "check", "groundtruth", "bench", "score"}
+SLOW_COMMANDS = {"report", "sweep", "check", "groundtruth", "bench", "score", "fit"}
 PLUGIN = '''from envmap_core.methods import Method, distant_radiance
 
 MINE = Method(name="mine", description="per_pixel_eye under my own name", radiance=distant_radiance)

@@ -44,7 +44,8 @@ the spheres (1.7 dB over filament) is larger than its loss on the floor (1.2 dB)
     ``d`` looked up from the environment's centre (environment at infinity).
 ``glossy_box``
     ``d`` box-projected from the surface point (the seed's "pure vector" applied to the
-    dominant direction): the glossy counterpart of ``box_projected``.
+    dominant direction): the glossy counterpart of ``box_projected``, with its proxy box
+    parameters ``proxy_center`` and ``proxy_half_size`` (:mod:`envmap_core.methods.proxy`).
 
 At roughness 0 both are today's mirror lookups bit for bit (``per_pixel_eye`` and
 ``box_projected``): level 0 of the chain is the cube map, every pull is exactly 0 at alpha = 0
@@ -56,6 +57,7 @@ the sharp cube map along ``d``, times the albedo (a darkened mirror, no blur; th
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import drjit as dr
@@ -63,10 +65,11 @@ import drjit as dr
 from ..ggx import DfgTable, dfg_device
 from ..prefilter import MAPPINGS, PrefilteredCubeMap, prefilter
 from .lookups import box_radiance
+from .proxy import PROXY_PARAMS, ProxyBox, box_direction, prepare_proxy
 from .registry import Method, MethodError, Param, ShadingInputs, distant_radiance, register
 
 __all__ = ["GLOSSY", "GLOSSY_BOX", "DOMINANT_FORMS", "dominant_pull", "dominant_direction_dr", "GlossyState",
-           "prepare_glossy", "glossy_reflection", "glossy_box_reflection"]
+           "prepare_glossy", "prepare_glossy_box", "glossy_reflection", "glossy_box_reflection"]
 
 DOMINANT_FORMS = ("none", "alpha", "filament", "frostbite")
 
@@ -113,9 +116,11 @@ def dominant_direction_dr(n_world, r_world, alpha, form: str):
 
 @dataclass(frozen=True)
 class GlossyState:
-    """What :func:`prepare_glossy` makes once per scene and parameters: the chain and the DFG table."""
+    """What :func:`prepare_glossy` makes once per scene and parameters: the chain and the DFG table
+    (and for ``glossy_box``, :func:`prepare_glossy_box`, its proxy box, None for the environment's)."""
     chain: PrefilteredCubeMap
     dfg: DfgTable
+    proxy: ProxyBox | None = None
 
 
 def prepare_glossy(renderer, params) -> GlossyState:
@@ -128,6 +133,12 @@ def prepare_glossy(renderer, params) -> GlossyState:
     return GlossyState(chain, dfg_device())
 
 
+def prepare_glossy_box(renderer, params) -> GlossyState:
+    """:func:`prepare_glossy` and the proxy box of the parameters (:func:`~envmap_core.methods.proxy.prepare_proxy`)."""
+    proxy = prepare_proxy(renderer, params, method="glossy_box").proxy
+    return dataclasses.replace(prepare_glossy(renderer, params), proxy=proxy)
+
+
 def _split_sum(inputs: ShadingInputs, e_world, r_world, project: bool):
     """Prefiltered radiance along the (dominant, optionally box-projected) direction times the albedo."""
     renderer, state = inputs.renderer, inputs.state
@@ -136,7 +147,7 @@ def _split_sum(inputs: ShadingInputs, e_world, r_world, project: bool):
     n = inputs.n_world
     d = dominant_direction_dr(n, r_world, alpha, inputs.params["dominant"])
     if project:
-        d = inputs.environment.box_direction(inputs.p_world, d)
+        d = box_direction(inputs, inputs.p_world, d)
     prefiltered = state.chain.sample_dr(d, roughness)
     n_dot_v = dr.clip(dr.dot(n, e_world), 1e-4, 1.0)
     # f0 A + B with f0 = 1; exactly 1 for a perfect mirror
@@ -164,4 +175,5 @@ GLOSSY_BOX = register(Method(
     name="glossy_box", family="glossy", materials=("mirror",), needs=frozenset({"prefiltered", "box"}),
     description="GGX-prefiltered cube map and split sum with the dominant direction box-projected "
                 "from the surface point",
-    radiance=box_radiance, reflection=glossy_box_reflection, prepare=prepare_glossy, params=_PARAMS))
+    radiance=box_radiance, reflection=glossy_box_reflection, prepare=prepare_glossy_box,
+    params=_PARAMS + PROXY_PARAMS))

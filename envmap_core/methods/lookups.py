@@ -8,13 +8,15 @@
 ``box_projected`` ("pure vector")
     R as ``per_pixel_eye``; the lookup direction is from the box centre to where P + t R leaves
     the environment box ``center +- half_size``. For a ``distant`` environment it is R itself,
-    so the method equals ``per_pixel_eye``.
+    so the method equals ``per_pixel_eye``. The box it assumes is its own input, the proxy box
+    (``proxy_center``, ``proxy_half_size``; default the environment's: :mod:`.proxy`).
 
 Glass refracts once (Heckbert) with the same E and looks the refracted ray up the same way.
 """
 
 from __future__ import annotations
 
+from .proxy import PROXY_PARAMS, box_direction, prepare_proxy
 from .registry import Method, ShadingInputs, distant_radiance, register
 
 __all__ = ["CONSTANT_EYE", "PER_PIXEL_EYE", "BOX_PROJECTED", "constant_eye", "box_radiance"]
@@ -26,8 +28,9 @@ def constant_eye(inputs: ShadingInputs):
 
 
 def box_radiance(inputs: ShadingInputs, p_world, dir_world):
-    """The environment box seen from ``p_world`` along ``dir_world`` (distant environment: at infinity)."""
-    return inputs.environment.sample(inputs.environment.box_direction(p_world, dir_world))
+    """The environment box seen from ``p_world`` along ``dir_world``: in the method's proxy box where it
+    has one, else the environment's (distant environment: at infinity; :func:`.proxy.box_direction`)."""
+    return inputs.environment.sample(box_direction(inputs, p_world, dir_world))
 
 
 CONSTANT_EYE = register(Method(
@@ -43,4 +46,4 @@ PER_PIXEL_EYE = register(Method(
 BOX_PROJECTED = register(Method(
     name="box_projected", family="lookups", needs=frozenset({"box"}),
     description="per-pixel eye vector, lookup box-projected from the surface point (the seed's pure vector)",
-    radiance=box_radiance))
+    radiance=box_radiance, prepare=prepare_proxy, params=PROXY_PARAMS))

@@ -1,0 +1,14 @@
+"""Fitting: a method's ceiling, its continuous inputs fitted to the truth by gradient descent.
+
+The report scores each method as configured; a fit asks how much of that error belongs to the
+configuration and how much to the technique. It renders the method differentiably (the cube-map
+renderer's own frame in drjit's AD types, :func:`envmap_core.backend.differentiable`), descends on
+the masked error against the scene's truth (Adam with a decaying learning rate) and scores the
+method before and after with the case engine, as the report scores it.
+
+- :mod:`~compare.fit.adam`: the optimizer (Adam, Kingma and Ba 2015) and its learning-rate schedule;
+- :mod:`~compare.fit.fit`: the fittable inputs of each method, the fit itself and its JSON.
+"""
+
+from compare.fit.fit import *  # noqa: F401,F403  (the fit's API)
+from compare.fit.fit import __all__  # noqa: F401

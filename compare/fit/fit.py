@@ -1,0 +1,323 @@
+"""The fit: a method's continuous inputs descended to the truth, scored before and after.
+
+Pipeline
+--------
+1. The case of the method on the scene at the report's settings (:func:`compare.engine.plans.method_cases`,
+   the renderer's default Fresnel mode, ``exact``) and its reference, rendered as the engine renders it
+   (:func:`compare.engine.run.render_reference`: the truth image and its object mask).
+2. The renderer built inside :func:`envmap_core.backend.differentiable`; each step makes the method's
+   parameters from the current vector ``x``, enables gradients on the inputs the method's ``prepare``
+   uploaded (its state), renders the frame (:meth:`envmap_core.render.Renderer.render_arrays`), and
+   back-propagates the loss to them; Adam with a cosine schedule moves ``x``
+   (:mod:`compare.fit.adam`).
+3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
+   scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
+
+The loss
+--------
+The mean squared error of *linear* RGB over the reference's object mask (the pixels ``psnr_masked``
+averages), the renderer's own output against the truth's. Not the display space the picture
+metrics score (clipped to [0, 1], tone-mapped, sRGB-encoded): that transform is
+:mod:`compare.scoring.display`'s, in numpy, and a second copy of it in drjit is a bug waiting for
+the first to change; and clipping stops the gradient wherever a value exceeds 1 (a sun, a bright
+window). On the shipped rooms (8-bit photographs, every value in [0, 1]) the two losses differ only
+by sRGB's weighting of dark errors; the scores before and after are the project's own.
+
+Fittable inputs
+---------------
+``box_projected``, ``glossy_box``
+    The proxy box (:mod:`envmap_core.methods.proxy`): ``x = (cx, cy, cz, ln hx, ln hy, ln hz)``,
+    its centre (learning rate ``rate`` times the mean starting half size, world units) and its half
+    sizes per axis (in log units, learning rate ``rate``: always positive, steps relative to the
+    size). A configured ``"environment"`` starts from the environment's box.
+
+The fitted values are rounded to :data:`DIGITS` decimals before they are scored (the values the
+JSON gives, ``--param`` ready).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import drjit as dr
+import numpy as np
+
+from envmap_core import methods as registry
+from envmap_core.backend import backend, differentiable
+from envmap_core.files import write_text
+from envmap_core.methods import MethodError, MethodSpec
+from envmap_core.methods.proxy import ProxyBox, format_vector, proxy_values
+from envmap_core.render import Renderer
+from envmap_core.scene import Scene
+
+from compare import pages
+from compare.engine import plans
+from compare.engine.run import render_reference, run_cases
+from compare.engine.selection import ReportSettings, resized
+from compare.errors import InputError
+from compare.fit.adam import adam_start, adam_step, cosine_rate
+
+__all__ = ["LOSS", "DIGITS", "FRESNEL", "STEPS", "RATE", "ProxyInputs", "FITTABLE", "fittable", "FitPoint",
+           "FitResult", "fit_method", "fit_document", "format_fit", "write_fit"]
+
+LOSS = "masked MSE of linear RGB (the reference's object mask)"
+DIGITS = 5          # decimals of the fitted values (world units)
+FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted and scored
+STEPS = 120         # Adam steps
+RATE = 0.03         # Adam's first learning rate (per parameter: see the module docstring)
+
+
+# ---------------------------------------------------------------------------- fittable inputs
+
+@dataclass(frozen=True)
+class ProxyInputs:
+    """The proxy box of a box-projected lookup as the fit's vector ``x``, float64 [6]:
+    ``(cx, cy, cz, ln hx, ln hy, ln hz)`` (world units)."""
+    names: tuple[str, ...] = ("proxy_center", "proxy_half_size")
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured parameters (``"environment"``: the environment's box)."""
+        values = proxy_values(method.param_dict(), scene.environment)
+        if values is None:
+            env = scene.environment
+            values = (tuple(env.center), (env.half_size,) * 3)
+        center, half = values
+        return np.concatenate([np.asarray(center, np.float64), np.log(np.asarray(half, np.float64))])
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The parameters' numbers at ``x``, rounded to :data:`DIGITS` decimals."""
+        return {"proxy_center": [round(float(v), DIGITS) for v in x[:3]],
+                "proxy_half_size": [round(float(v), DIGITS) for v in np.exp(x[3:])]}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameters' values at ``x`` (rounded, or ``exact``: as the fit renders them)."""
+        if exact:
+            return {"proxy_center": format_vector(x[:3]), "proxy_half_size": format_vector(np.exp(x[3:]))}
+        return {name: format_vector(values) for name, values in self.values(x).items()}
+
+    def leaves(self, state) -> tuple:
+        """The device arrays of the method's prepared state that ``x`` sets: (centre, half sizes)."""
+        proxy = getattr(state, "proxy", None)
+        if not isinstance(proxy, ProxyBox):
+            raise TypeError("the method's prepared state holds no proxy box")
+        return proxy.center, proxy.half_size
+
+    def gradient(self, x: np.ndarray, grads) -> np.ndarray:
+        """d loss / d x from the gradients of :meth:`leaves` (the chain rule through ``h = exp(ln h)``)."""
+        center, half = (np.asarray(np.array(g), np.float64).reshape(3) for g in grads)
+        return np.concatenate([center, half * np.exp(x[3:])])
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """Each parameter's first learning rate: the centre's in world units (``rate`` times the mean
+        starting half size), the log half sizes' ``rate``."""
+        scale = float(np.mean(np.exp(x0[3:])))
+        return np.concatenate([np.full(3, rate * scale), np.full(3, rate)])
+
+
+PROXY = ProxyInputs()
+
+#: The methods the fit knows the inputs of.
+FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY}
+
+
+def fittable(method: MethodSpec) -> ProxyInputs:
+    """The fittable inputs of ``method``; InputError for a method the fit does not know."""
+    if method.name not in FITTABLE:
+        raise InputError(f"fit: --method {method.name}: no fittable inputs (the fit knows "
+                         f"{', '.join(FITTABLE)})")
+    return FITTABLE[method.name]
+
+
+# ---------------------------------------------------------------------------- results
+
+@dataclass(frozen=True)
+class FitPoint:
+    """A method's parameters at one end of the fit and its scores there.
+
+    method : the MethodSpec scored; values : the fitted inputs' numbers (``{"proxy_center": [x, y, z],
+    ...}``); scores : :func:`compare.scoring.metrics.score`'s dict (``psnr_masked``, ...); error :
+    the case's one-line error where it failed, else None.
+    """
+    method: MethodSpec
+    values: dict[str, list[float]]
+    scores: dict[str, float]
+    error: str | None = None
+
+    def to_dict(self, names) -> dict[str, Any]:
+        params = self.method.param_dict()
+        return {"label": self.method.label, "params": {name: params[name] for name in names},
+                "values": self.values, "scores": self.scores, "error": self.error}
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """A fit: the method as configured (``before``), as fitted (``after``) and at its defaults
+    (``default``, None where it was configured so), the loss per step (float, :data:`LOSS`), the
+    reference's identity (``reference``: its info), the settings and the fit's seconds."""
+    scene: str
+    names: tuple[str, ...]
+    before: FitPoint
+    after: FitPoint
+    default: FitPoint | None
+    losses: tuple[float, ...]
+    reference: dict[str, Any]
+    settings: dict[str, Any]
+    seconds: float
+
+
+# ---------------------------------------------------------------------------- the fit
+
+def _check_options(steps, rate) -> None:
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise InputError(f"fit: --steps: expected an integer >= 0, got {steps!r}")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+        raise InputError(f"fit: --rate: expected a positive finite number, got {rate!r}")
+
+
+def _device_truth(truth: np.ndarray, mask: np.ndarray):
+    """The truth (B.Array3f over the pixels, row-major) and the mask (B.Float 0/1) on the device."""
+    B = backend()
+    rgb = np.ascontiguousarray(truth.reshape(-1, 3).astype(np.float32))
+    return B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))), B.Float(mask.reshape(-1).astype(np.float32))
+
+
+def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.ndarray, mask: np.ndarray,
+             ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
+    """Adam on ``inputs`` of ``method``: (the final x, the loss at each step)."""
+    x = inputs.start(method, scene)
+    rates = inputs.rates(x, rate)
+    state = adam_start(len(x))
+    count = 3.0 * float(mask.sum())
+    losses = []
+    with differentiable():
+        renderer = Renderer(scene)
+        truth_dr, weight = _device_truth(truth, mask)
+        for step in range(steps):
+            current = registry.spec(method, inputs.params(x, exact=True))
+            leaves = inputs.leaves(renderer.prepared(current))
+            dr.enable_grad(*leaves)
+            image, _ = renderer.render_arrays(current, ss=ss, fresnel=FRESNEL)
+            loss = dr.sum(weight * dr.squared_norm(image - truth_dr)) / count
+            dr.backward(loss)
+            gradient = inputs.gradient(x, [dr.grad(leaf) for leaf in leaves])
+            dr.disable_grad(*leaves)
+            losses.append(float(dr.detach(loss)[0]))
+            x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps))
+            if progress is not None:
+                progress(step, losses[-1])
+    return x, losses
+
+
+def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, steps: int = STEPS,
+               rate: float = RATE, use_cache: bool = True, cache_dir: str | os.PathLike | None = None,
+               progress: Callable[[int, float], None] | None = None) -> FitResult:
+    """Fit ``method``'s inputs (:data:`FITTABLE`) on ``scene`` to its truth at ``settings``.
+
+    Parameters
+    ----------
+    scene : Scene
+        The scene (resized to ``settings.width`` here).
+    method : MethodSpec
+        The method as configured: the fit starts from its parameters.
+    settings : ReportSettings
+        The report's settings (:data:`~compare.engine.selection.QUICK` or ``FULL``): the width, the
+        sub-pixel grid and the reference the method is fitted to and scored against.
+    steps : int
+        Adam steps (0: score the configuration only).
+    rate : float
+        The first learning rate (:meth:`ProxyInputs.rates`); the schedule decays it
+        (:func:`compare.fit.adam.cosine_rate`).
+    use_cache, cache_dir
+        The ground-truth cache (:func:`compare.engine.run.run_cases`).
+    progress : callable, optional
+        Called with (step, loss) after each step.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    InputError
+        A method without fittable inputs, a bad parameter value, ``steps`` or ``rate``, or a method
+        that does not render the scene (one line).
+    """
+    inputs = fittable(method)
+    _check_options(steps, rate)
+    scene = resized(scene, settings.width)
+    try:
+        inputs.start(method, scene)
+    except MethodError as error:
+        raise InputError(f"fit: {method.name}: {error}") from None
+    started = time.perf_counter()
+    scored = dataclasses.replace(settings, methods=(method,), frames=0)
+    (case,) = [c for c in plans.method_cases([scene], scored) if c.fresnel in (None, FRESNEL)] or [None]
+    if case is None:
+        raise InputError(f"fit: {method.name} does not render {scene.name}")
+    truth, mask, info = render_reference(case.reference, use_cache=use_cache, cache_dir=cache_dir)
+    x0 = inputs.start(method, scene)
+    x, losses = _descend(scene, method, inputs, truth, mask, case.ss, steps, rate, progress)
+    fitted = registry.spec(method, inputs.params(x))
+    default = registry.spec(method.name, {k: v for k, v in method.param_dict().items() if k not in inputs.names})
+    points = {"before": (method, x0), "after": (fitted, x), "default": (default, inputs.start(default, scene))}
+    if default == method:
+        del points["default"]
+    specs = tuple(dict.fromkeys(spec for spec, _ in points.values()))
+    cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs))
+             if c.fresnel in (None, FRESNEL)]
+    results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir))}
+    made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
+            for name, (spec, values) in points.items()}
+    return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
+                     {k: v for k, v in info.items() if k != "hdr_flip_exposures"},
+                     {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss, "fresnel": FRESNEL,
+                      "steps": steps, "rate": rate, "optimizer": "adam, cosine schedule to 2% of the rate",
+                      "loss": LOSS},
+                     time.perf_counter() - started)
+
+
+# ---------------------------------------------------------------------------- output
+
+def fit_document(result: FitResult) -> dict[str, Any]:
+    """The fit as JSON-ready data (NaN and infinities as None): ``scene``, ``method``, ``settings``,
+    ``before``, ``after`` and ``default`` (each ``label``, ``params``, ``values``, ``scores``, ``error``),
+    ``losses`` (per step), ``reference`` and ``seconds``."""
+    names = result.names
+    return pages.json_safe({
+        "scene": result.scene, "method": result.before.method.name, "settings": result.settings,
+        "before": result.before.to_dict(names), "after": result.after.to_dict(names),
+        "default": None if result.default is None else result.default.to_dict(names),
+        "losses": list(result.losses), "reference": result.reference, "seconds": result.seconds})
+
+
+def write_fit(result: FitResult, out_dir: str | os.PathLike) -> Path:
+    """Write :func:`fit_document` to ``out_dir/fit.json`` atomically (the folder made); its path back."""
+    folder = Path(out_dir)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
+    path = folder / "fit.json"
+    write_text(path, json.dumps(fit_document(result), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def format_fit(result: FitResult) -> str:
+    """One line: the masked PSNR before and after (and at the defaults), each fitted input before -> after."""
+    def db(point):
+        value = point.scores.get("psnr_masked", math.nan)
+        return "failed" if point.error else f"{value:.2f}"
+
+    settings = result.settings
+    line = (f"fit: {result.before.method.name} on {result.scene} ({'QUICK' if settings['quick'] else 'FULL'}, "
+            f"{settings['steps']} steps, {result.seconds:.1f} s): masked PSNR {db(result.before)} -> "
+            f"{db(result.after)} dB" + (f" (defaults {db(result.default)})" if result.default else ""))
+    before, after = result.before.method.param_dict(), result.after.method.param_dict()
+    return line + "".join(f"; {name} {before[name]} -> {after[name]}" for name in result.names)

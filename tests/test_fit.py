@@ -1,0 +1,239 @@
+"""Fitting a method's inputs to the truth: the proxy box of the box-projected lookups, its gradients, the fit.
+
+What each test is checked against, sharing none of the code under test:
+
+- the lookup's gradients (drjit's forward mode through the renderer's own lookup) against central
+  finite differences of the plain renderer's lookup, on a cube map that bilinear filtering
+  reproduces exactly (affine in each face's uv), away from face edges and wall changes;
+- a per-axis proxy box against the slab method written here in numpy;
+- the default proxy against the environment's own lookup (today's renderer), bit for bit, and the
+  differentiable renderer against the plain one;
+- the fit against the scene file: room_offset's room is centred at the origin, and a proxy moved
+  0.3 units off comes back to it, scoring as the environment's own box does;
+- Adam against the analytic minimum of a quadratic.
+"""
+
+import json
+import math
+
+import drjit as dr
+import numpy as np
+import pytest
+
+from compare import cli
+from compare.engine.selection import QUICK
+from compare.fit import RATE, STEPS, fit_document, fit_method
+from compare.fit.adam import adam_start, adam_step, cosine_rate
+from envmap_core import methods as registry
+from envmap_core.backend import backend, differentiable, to_device
+from envmap_core.cubemap import CubeMap, direction_to_face_uv
+from envmap_core.methods import MethodError
+from envmap_core.methods.lookups import box_radiance
+from envmap_core.methods.proxy import box_direction
+from envmap_core.render import Renderer
+from envmap_core.scene import load_scene
+from small_scenes import make_scene
+
+from conftest import SCENES
+
+N_FACE = 32
+ENV = {"kind": "box", "procedural": "gradient", "center": [0.2, -0.1, 0.3], "half_size": 2.0, "face_size": N_FACE}
+BALL = {"name": "ball", "shape": "sphere", "tessellation": 16, "scale": 0.5, "material": {"type": "mirror"}}
+PROXY = {"proxy_center": "0.35,-0.2,0.1", "proxy_half_size": "1.8,2.2,2.5"}
+
+
+def affine_cubemap(rng) -> CubeMap:
+    """Faces whose texels are ``a + b u + c v`` per face and channel at the texel centres: bilinear
+    filtering gives exactly that function of (u, v) away from the faces' 1-texel borders."""
+    centres = (np.arange(N_FACE) + 0.5) / N_FACE
+    v, u = np.meshgrid(centres, centres, indexing="ij")
+    a, b, c = (rng.uniform(0.2, 1.0, (6, 1, 1, 3)) for _ in range(3))
+    return CubeMap(a + b * u[None, :, :, None] + c * v[None, :, :, None])
+
+
+def rays(rng, count=400):
+    """Origins inside the room (within half its half size of the centre) and unit directions, numpy [N, 3]."""
+    p = np.asarray(ENV["center"]) + rng.uniform(-1.0, 1.0, (count, 3))
+    d = rng.normal(size=(count, 3))
+    return p, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def device3(values):
+    return backend().Array3f(*(to_device(values[:, k]) for k in range(3)))
+
+
+def as_numpy(value) -> np.ndarray:
+    return np.array(value).T if np.array(value).ndim == 2 else np.array(value)
+
+
+def perturbed(k: int, h: float) -> dict[str, str]:
+    """PROXY with parameter k of (cx, cy, cz, hx, hy, hz) moved by h."""
+    values = [float(v) for v in PROXY["proxy_center"].split(",")] + \
+             [float(v) for v in PROXY["proxy_half_size"].split(",")]
+    values[k] += h
+    return {"proxy_center": ",".join(map(repr, values[:3])), "proxy_half_size": ",".join(map(repr, values[3:]))}
+
+
+def test01_lookup_gradients_match_central_differences(tmp_path, rng):
+    """d/d(centre, half sizes) of the box-projected lookup (a weighted sum of its RGB, per ray), by drjit's
+    forward mode through the renderer's own hook, against central differences of the plain renderer's.
+    The plausible bug: a lookup that drops a parameter's path (the centre only through the walls, not
+    through ``exit - centre``; a half size of the wrong axis), or a type conversion that detaches it."""
+    scene = make_scene(tmp_path, [BALL], ENV)
+    cubemap = affine_cubemap(rng)
+    p_np, d_np = rays(rng)
+    weights_np = rng.uniform(0.5, 1.5, (1, 3)).repeat(len(p_np), 0)
+    h = 2e-3
+
+    # central differences on plain arrays, and where each ray looks (face, uv, wall) at every perturbation
+    plain = Renderer(scene, cubemap=cubemap)
+    p, d, weights = device3(p_np), device3(d_np), device3(weights_np)
+    fd, keep = [], np.ones(len(p_np), bool)
+    for k in range(6):
+        values = []
+        for sign in (1, -1):
+            inputs = plain.shading_inputs(registry.spec("box_projected", perturbed(k, sign * h)))
+            values.append(as_numpy(dr.dot(box_radiance(inputs, p, d), weights)))
+            proxy = inputs.state.proxy
+            direction = as_numpy(box_direction(inputs, p, d))
+            face, u, v = direction_to_face_uv(direction)
+            wall = np.argmax(np.abs(direction) / as_numpy(proxy.half_size).reshape(1, 3), axis=1)
+            inside = np.minimum(np.minimum(u, v), 1 - np.maximum(u, v)) > 1.5 / N_FACE
+            if k == 0 and sign == 1:
+                face0, wall0 = face, wall
+            keep &= inside & (face == face0) & (wall == wall0)
+        fd.append((values[0] - values[1]) / (2 * h))
+    fd = np.stack(fd)
+    assert keep.mean() > 0.5, "too few rays away from face edges and wall changes"
+
+    # forward-mode derivatives through the same hook on AD arrays
+    with differentiable():
+        renderer = Renderer(scene, cubemap=cubemap)
+        inputs = renderer.shading_inputs(registry.spec("box_projected", PROXY))
+        proxy = inputs.state.proxy
+        p, d, weights = device3(p_np), device3(d_np), device3(weights_np)
+        dr.enable_grad(proxy.center, proxy.half_size)
+        ad = []
+        for leaf in (proxy.center, proxy.half_size):
+            for k in range(3):
+                value = dr.dot(box_radiance(inputs, p, d), weights)
+                dr.forward_from(leaf[k])
+                ad.append(np.array(dr.grad(value)))
+                dr.clear_grad(proxy.center)
+                dr.clear_grad(proxy.half_size)
+    ad = np.stack(ad)
+    assert np.abs(ad[:, keep]).max() > 0.05        # the lookup does depend on the box
+    np.testing.assert_allclose(ad[:, keep], fd[:, keep], rtol=1e-2, atol=2e-3)
+
+
+def test02_a_per_axis_proxy_box_projects_as_the_slab_method(tmp_path, rng):
+    """The lookup direction in a box of half sizes (hx, hy, hz) against the slab method in numpy: the
+    nearest exit along the ray, minus the centre. The plausible bug: one half size used for every axis,
+    or the axes' half sizes permuted."""
+    scene = make_scene(tmp_path, [BALL], ENV)
+    p_np, d_np = rays(rng)
+    inputs = Renderer(scene).shading_inputs(registry.spec("box_projected", PROXY))
+    got = as_numpy(box_direction(inputs, device3(p_np), device3(d_np)))
+    centre = np.array([0.35, -0.2, 0.1])
+    half = np.array([1.8, 2.2, 2.5])
+    walls = np.where(d_np >= 0, centre + half, centre - half)
+    t = np.min((walls - p_np) / d_np, axis=1, keepdims=True)
+    np.testing.assert_allclose(got, p_np + t * d_np - centre, atol=1e-5)
+
+
+@pytest.mark.parametrize("method,material", [("box_projected", {"type": "mirror"}),
+                                             ("glossy_box", {"type": "mirror", "roughness": 0.4})])
+def test03_the_default_proxy_is_the_environments_lookup(tmp_path, method, material):
+    """With the proxy parameters at "environment", and given as the environment's own numbers, the image
+    is today's (the environment's lookup), bit for bit; inside ``differentiable()`` the renderer makes the
+    same image on AD arrays. The plausible bug: the default path changed (a baseline that moves), or a
+    differentiable renderer that reads other arrays (a cache of the plain backend's texels)."""
+    scene = make_scene(tmp_path, [dict(BALL, material=material)], dict(ENV, face_size=16), resolution=(24, 24))
+    renderer = Renderer(scene)
+    spec = registry.spec(method)
+    assert renderer.prepared(spec).proxy is None
+    default = renderer.render(spec, ss=2).image
+    explicit = renderer.render(method, ss=2, params={"proxy_center": "0.2,-0.1,0.3", "proxy_half_size": "2"}).image
+    np.testing.assert_array_equal(explicit, default)
+    moved = renderer.render(method, ss=2, params={"proxy_center": "0.5,-0.1,0.3"}).image
+    assert np.abs(moved - default).max() > 1e-3
+    with differentiable():
+        image, coverage = Renderer(scene).render_arrays(spec, ss=2)
+        assert type(image).__module__.endswith(".ad")
+        np.testing.assert_array_equal(as_numpy(image).reshape(default.shape), default)
+
+
+def test04_fit_recovers_room_offsets_centre(groundtruth_cache):
+    """room_offset's proxy centre set 0.3 units off the room's centre (the scene file: the origin): the fit
+    brings it back to within 0.05 units and to within 0.5 dB of the environment's own box, scored by the
+    case engine. The plausible bug: a gradient of the wrong sign or scale, a loss on other pixels than the
+    mask, or the schedule stopping the fit before it arrives."""
+    scene = load_scene(SCENES / "room_offset.toml")
+    configured = registry.spec("box_projected", {"proxy_center": "0.3,0,0"})
+    result = fit_method(scene, configured, QUICK, cache_dir=groundtruth_cache)
+    centre = np.array(result.after.values["proxy_center"])
+    assert np.linalg.norm(centre - np.array(scene.environment.center)) < 0.05, centre
+    after, default = result.after.scores["psnr_masked"], result.default.scores["psnr_masked"]
+    assert after > default - 0.5, (after, default)
+    assert result.before.scores["psnr_masked"] < default - 5       # the offset proxy was far worse
+    assert result.losses[-1] < 0.1 * result.losses[0]
+
+
+def test05_the_fit_command_prints_and_writes_its_json(tmp_path, capsys, groundtruth_cache):
+    """``fit --json --out DIR``: the printed JSON is the file's (written whole, no temporary left), with
+    psnr_masked before and after and the fitted values as ``--param`` values that parse back. The
+    plausible bug: NaN in the JSON, or the file and the output disagreeing."""
+    out = tmp_path / "fit"
+    rc = cli.main(["fit", str(SCENES / "room_offset.toml"), "--method", "box_projected", "--param",
+                   "proxy_center=0.3,0,0", "--quick", "--steps", "4", "--json", "--out", str(out),
+                   "--cache", str(groundtruth_cache)])
+    printed = capsys.readouterr().out
+    assert rc == 0
+    document = json.loads(printed)
+    assert json.loads((out / "fit.json").read_text()) == document
+    assert [p.name for p in out.iterdir()] == ["fit.json"]
+    for end in ("before", "after"):
+        assert math.isfinite(document[end]["scores"]["psnr_masked"])
+    assert document["before"]["params"]["proxy_center"] == "0.3,0,0"
+    assert len(document["losses"]) == 4
+    fitted = registry.spec("box_projected", document["after"]["params"]).param_dict()
+    assert [float(v) for v in fitted["proxy_center"].split(",")] == document["after"]["values"]["proxy_center"]
+
+
+@pytest.mark.parametrize("argv,expected", [
+    (["--method", "box_projected", "--param", "proxy_center=1,2"], "proxy_center: expected 'environment' or x,y,z"),
+    (["--method", "box_projected", "--param", "proxy_half_size=0"], "proxy_half_size: expected 'environment' or h"),
+    (["--method", "glossy_box", "--param", "proxy_center=a,b,c"], "glossy_box: proxy_center:"),
+    (["--method", "per_pixel_eye"], "--method per_pixel_eye: no fittable inputs"),
+    (["--method", "box_projected", "--steps", "-1"], "--steps: expected an integer >= 0"),
+    (["--method", "box_projected", "--rate", "0"], "--rate: expected a positive finite number"),
+])
+def test06_bad_fit_input_is_one_line_and_exit_2(argv, expected, capsys):
+    """Each mistake is one line naming the parameter or option, exit 2, before anything renders."""
+    assert cli.main(["fit", str(SCENES / "room_offset.toml"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and err.count("\n") == 1, err
+
+
+def test07_a_bad_proxy_value_fails_a_render_in_one_line(tmp_path):
+    """The renderer refuses a malformed proxy value with one line naming the method and the parameter."""
+    scene = make_scene(tmp_path, [BALL], ENV)
+    with pytest.raises(MethodError, match=r"^box_projected: proxy_half_size: .*got '1,2'$"):
+        Renderer(scene).render("box_projected", params={"proxy_half_size": "1,2"})
+
+
+def test08_the_help_states_the_fits_defaults():
+    """``fit --help`` names the defaults the library uses (the help's numbers are a copy)."""
+    text = " ".join(cli.build_parser()._subparsers._group_actions[0].choices["fit"].format_help().split())
+    assert f"Adam steps (default {STEPS};" in text and f"(default {RATE};" in text
+
+
+def test09_adam_with_its_schedule_finds_a_quadratics_minimum():
+    """Against the analytic minimum of sum(s_i (x_i - m_i)^2) with scales 1e-3 .. 1e3 (Adam's steps do
+    not depend on the gradient's scale); the schedule runs from 1 to its final factor."""
+    minimum, scales = np.array([0.3, -2.0, 5.0]), np.array([1e-3, 1.0, 1e3])
+    x, state = np.zeros(3), adam_start(3)
+    for step in range(300):
+        x, state = adam_step(x, 2 * scales * (x - minimum), state, 0.2 * cosine_rate(step, 300))
+    np.testing.assert_allclose(x, minimum, atol=1e-2)
+    assert cosine_rate(0, 300) == 1.0 and cosine_rate(299, 300) == pytest.approx(0.02)
