@@ -206,8 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit = _subcommand(commands, "fit", "fit a method's continuous inputs to a scene's truth by gradient descent "
                                        "and score it before and after",
                       "Fitted: box_projected and glossy_box, the proxy box (proxy_center, proxy_half_size; from "
-                      "--param, default the environment's box). Adam with a cosine schedule on the masked MSE of "
-                      "linear RGB against the scene's truth; the scores are the report's (psnr_masked, ...).\n\n"
+                      "--param, default the environment's box). Adam with a cosine schedule on the "
+                      "masked MSE of linear RGB against the scene's truth; the scores are the report's "
+                      "(psnr_masked, ...).\n\n"
                       + _examples("fit scenes/room_offset.toml --method box_projected --param proxy_center=0.3,0,0 "
                                   "--quick",
                                   "fit scenes/room_furniture.toml --method box_projected --quick --steps 30 --json "
@@ -219,10 +220,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a parameter of the method as configured, where the fit starts (repeatable), e.g. "
                           "--param proxy_center=0.3,0,0")
     _add_plugins(fit)
-    fit.add_argument("--steps", type=int, default=None, metavar="N", help="Adam steps (default 120; 0: score only)")
+    fit.add_argument("--steps", type=int, default=None, metavar="N", help="Adam steps (default 250; 0: score only)")
     fit.add_argument("--rate", type=float, default=None, metavar="R",
-                     help="the first learning rate, decayed along a cosine (default 0.03; the centre's is R times "
-                          "the box's mean half size, in world units)")
+                     help="the first learning rate, decayed along a cosine (default 0.06; "
+                          "the centre's is R times the box's mean half size, in world units)")
     fit.add_argument("--out", type=Path, default=None, metavar="DIR",
                      help="write the fitted values and the scores before and after to DIR/fit.json")
     fit.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")

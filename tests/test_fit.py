@@ -22,7 +22,7 @@ import pytest
 
 from compare import cli
 from compare.engine.selection import QUICK
-from compare.fit import RATE, STEPS, fit_document, fit_method
+from compare.fit import RATE, STEPS, fit_method
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable, to_device
@@ -237,3 +237,19 @@ def test09_adam_with_its_schedule_finds_a_quadratics_minimum():
         x, state = adam_step(x, 2 * scales * (x - minimum), state, 0.2 * cosine_rate(step, 300))
     np.testing.assert_allclose(x, minimum, atol=1e-2)
     assert cosine_rate(0, 300) == 1.0 and cosine_rate(299, 300) == pytest.approx(0.02)
+
+
+def test10_grouped_second_moments_keep_a_flat_direction_still(rng):
+    """Two parameters in one group, the first on a quadratic, the second's gradient only noise 1000 times
+    smaller (a direction the image hardly constrains): Adam's per-parameter scaling walks the second as far
+    as the first moves, the group's shared moment leaves it within a hundredth of that. The plausible bug:
+    groups ignored, or the moment shared across groups."""
+    noise = rng.choice([-1e-6, 1e-6], size=200)
+    ends = {}
+    for groups in (None, (0, 0)):
+        x, state = np.array([1.0, 0.0]), adam_start(2)
+        for step in range(200):
+            x, state = adam_step(x, np.array([2e-3 * x[0], noise[step]]), state, 0.05, groups=groups)
+        ends[groups] = x
+    assert abs(ends[None][1]) > 0.1 and abs(ends[(0, 0)][1]) < 1e-2
+    assert abs(ends[(0, 0)][0]) < 0.05

@@ -3,7 +3,9 @@
 The fitted inputs are a handful of numbers (a box's centre and half sizes), so the optimizer
 works on numpy vectors on the host: the gradient of each step comes back from drjit as a few
 floats. Each parameter has its own learning rate (its units differ: world units for a centre,
-log units for a size), scaled by the schedule.
+log units for a size), scaled by the schedule, and parameters of one kind may share their second
+moment (``groups``: the three coordinates of a centre are one vector, so a coordinate the image
+hardly constrains is not given steps as long as the others').
 
 References
 ----------
@@ -39,13 +41,23 @@ def adam_start(size: int) -> AdamState:
     return AdamState(np.zeros(size), np.zeros(size), 0)
 
 
-def adam_step(x: np.ndarray, gradient: np.ndarray, state: AdamState, rate) -> tuple[np.ndarray, AdamState]:
+def adam_step(x: np.ndarray, gradient: np.ndarray, state: AdamState, rate, *,
+              groups=None) -> tuple[np.ndarray, AdamState]:
     """One Adam update of ``x`` (float64 [P]) down ``gradient`` (float64 [P]) with learning rate
-    ``rate`` (a number or float64 [P]): the new ``x`` and state (Algorithm 1, bias-corrected)."""
+    ``rate`` (a number or float64 [P]): the new ``x`` and state (Algorithm 1, bias-corrected).
+
+    ``groups`` (int [P], optional) shares the second moment among the parameters of a group (the mean
+    of their squared gradients): the group's step is scaled as one vector, so that a parameter whose
+    gradient is a small part of its group's moves by that part (Adam's per-parameter scaling, None,
+    gives every parameter steps as long as the rate, a nearly flat direction's noise included)."""
     gradient = np.asarray(gradient, np.float64)
     t = state.step + 1
     m = BETA1 * state.m + (1 - BETA1) * gradient
-    v = BETA2 * state.v + (1 - BETA2) * gradient ** 2
+    squared = gradient ** 2
+    if groups is not None:      # each parameter gets its group's mean
+        groups = np.asarray(groups)
+        squared = (np.bincount(groups, squared) / np.bincount(groups))[groups]
+    v = BETA2 * state.v + (1 - BETA2) * squared
     m_hat, v_hat = m / (1 - BETA1 ** t), v / (1 - BETA2 ** t)
     return np.asarray(x, np.float64) - rate * m_hat / (np.sqrt(v_hat) + EPSILON), AdamState(m, v, t)
 

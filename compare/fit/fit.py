@@ -8,8 +8,11 @@ Pipeline
 2. The renderer built inside :func:`envmap_core.backend.differentiable`; each step makes the method's
    parameters from the current vector ``x``, enables gradients on the inputs the method's ``prepare``
    uploaded (its state), renders the frame (:meth:`envmap_core.render.Renderer.render_arrays`), and
-   back-propagates the loss to them; Adam with a cosine schedule moves ``x``
-   (:mod:`compare.fit.adam`).
+   back-propagates the loss to them; Adam with a cosine schedule moves ``x`` (:mod:`compare.fit.adam`),
+   with one second moment per group of parameters (the centre's three, the half sizes' three): a
+   direction the image hardly constrains then moves little, where Adam's own per-parameter scaling
+   gives it full-length steps of its noise. The fit's result is the ``x`` of the lowest loss it met,
+   the start's included: a fit never ends worse than it began.
 3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
    scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
 
@@ -70,8 +73,8 @@ __all__ = ["LOSS", "DIGITS", "FRESNEL", "STEPS", "RATE", "ProxyInputs", "FITTABL
 LOSS = "masked MSE of linear RGB (the reference's object mask)"
 DIGITS = 5          # decimals of the fitted values (world units)
 FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted and scored
-STEPS = 120         # Adam steps
-RATE = 0.03         # Adam's first learning rate (per parameter: see the module docstring)
+STEPS = 250         # Adam steps
+RATE = 0.06         # Adam's first learning rate (per parameter: see the module docstring)
 
 
 # ---------------------------------------------------------------------------- fittable inputs
@@ -81,6 +84,7 @@ class ProxyInputs:
     """The proxy box of a box-projected lookup as the fit's vector ``x``, float64 [6]:
     ``(cx, cy, cz, ln hx, ln hy, ln hz)`` (world units)."""
     names: tuple[str, ...] = ("proxy_center", "proxy_half_size")
+    groups: tuple[int, ...] = (0, 0, 0, 1, 1, 1)     # Adam's second-moment groups: the centre, the half sizes
 
     def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
         """``x`` of the configured parameters (``"environment"``: the environment's box)."""
@@ -190,12 +194,12 @@ def _device_truth(truth: np.ndarray, mask: np.ndarray):
 
 def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.ndarray, mask: np.ndarray,
              ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
-    """Adam on ``inputs`` of ``method``: (the final x, the loss at each step)."""
+    """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, the loss at each step)."""
     x = inputs.start(method, scene)
-    rates = inputs.rates(x, rate)
+    rates, groups = inputs.rates(x, rate), inputs.groups
     state = adam_start(len(x))
     count = 3.0 * float(mask.sum())
-    losses = []
+    losses, best = [], (math.inf, x)
     with differentiable():
         renderer = Renderer(scene)
         truth_dr, weight = _device_truth(truth, mask)
@@ -209,10 +213,11 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.nd
             gradient = inputs.gradient(x, [dr.grad(leaf) for leaf in leaves])
             dr.disable_grad(*leaves)
             losses.append(float(dr.detach(loss)[0]))
-            x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps))
+            best = min(best, (losses[-1], x), key=lambda pair: pair[0])
+            x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps), groups=groups)
             if progress is not None:
                 progress(step, losses[-1])
-    return x, losses
+    return best[1], losses
 
 
 def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, steps: int = STEPS,
@@ -275,11 +280,12 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir))}
     made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
             for name, (spec, values) in points.items()}
+    fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss, "fresnel": FRESNEL,
+                    "steps": steps, "rate": rate, "loss": LOSS,
+                    "optimizer": "adam (one second moment per group: the centre, the half sizes), cosine schedule "
+                                 "to 2% of the rate, the lowest loss's x"}
     return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
-                     {k: v for k, v in info.items() if k != "hdr_flip_exposures"},
-                     {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss, "fresnel": FRESNEL,
-                      "steps": steps, "rate": rate, "optimizer": "adam, cosine schedule to 2% of the rate",
-                      "loss": LOSS},
+                     {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
                      time.perf_counter() - started)
 
 
