@@ -19,6 +19,10 @@ Pipeline (one section each below):
    sample position (the camera ray's intersection with the triangle's plane), and from them
    the G-buffer.
 
+:func:`visibility` runs steps 1.-5. (evaluated), :func:`resolve` traces step 6., and
+:func:`rasterize` does both; a renderer that resolves inside a branch on coverage resolves the
+covered samples only.
+
 Coverage is point sampled at sample centres: the samples are the pixel centres of the image
 ``ss`` times larger than the camera's (the sub-pixel grid of :mod:`envmap_core.camera`).
 A sample lies inside a triangle when all three edge functions are >= 0 (closed triangles). Each
@@ -45,8 +49,8 @@ import numpy as np
 from .backend import backend, to_numpy
 from .camera import CameraFrame
 
-__all__ = ["DeviceMesh", "GBuffer", "SampleGrid", "upload_mesh", "rasterize", "sample_grid", "sample_rays",
-           "EMPTY_KEY", "NO_OBJECT", "CULL_MODES"]
+__all__ = ["DeviceMesh", "GBuffer", "SampleGrid", "Visibility", "upload_mesh", "rasterize", "visibility", "resolve",
+           "sample_grid", "sample_rays", "EMPTY_KEY", "NO_OBJECT", "CULL_MODES"]
 
 EMPTY_KEY = 0xFFFF_FFFF_FFFF_FFFF   # z-buffer value of a sample that no triangle covers
 NO_OBJECT = 0xFFFF_FFFF             # object id of an uncovered sample
@@ -107,6 +111,38 @@ class GBuffer:
         out["object_id"] = out["object_id"].astype(np.int64)
         out["object_id"][~out["mask"]] = -1
         return out
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """The depth test's result on a sample grid: the nearest triangle of every sample.
+
+    keys : UInt64 [W ss * H ss], evaluated
+        Per sample (row-major, row 0 at the top), ``(depth bits << 32) | triangle id`` of the
+        nearest covering triangle, :data:`EMPTY_KEY` where none covers it.
+    frame : CameraFrame
+        The camera the grid belongs to.
+    ss : int
+        Samples per pixel along each axis.
+    """
+    keys: object
+    frame: CameraFrame
+    ss: int
+
+    @property
+    def width(self) -> int:
+        """Samples per row of the grid (``frame.width * ss``)."""
+        return self.frame.width * self.ss
+
+    @property
+    def height(self) -> int:
+        """Rows of the grid (``frame.height * ss``)."""
+        return self.frame.height * self.ss
+
+    @property
+    def mask(self):
+        """Bool [W ss * H ss]: samples that a triangle covers."""
+        return self.keys != EMPTY_KEY
 
 
 def upload_mesh(mesh, object_id: np.ndarray | None = None) -> DeviceMesh:
@@ -217,19 +253,34 @@ def rasterize(mesh: DeviceMesh, frame: CameraFrame, ss: int = 1, *, evaluate: bo
     GBuffer
         drjit arrays over the ``W ss x H ss`` samples (the depth test has run either way).
     """
+    gbuffer = resolve(mesh, visibility(mesh, frame, ss, cull=cull))
+    if evaluate:
+        dr.eval(gbuffer.depth, gbuffer.p_world, gbuffer.n_world, gbuffer.uv, gbuffer.object_id,
+                gbuffer.triangle_id, gbuffer.mask, gbuffer.front_facing)
+    return gbuffer
+
+
+def visibility(mesh: DeviceMesh, frame: CameraFrame, ss: int = 1, *, cull: str = "none") -> Visibility:
+    """Steps 1.-5. of the pipeline: the nearest triangle of every sample, evaluated.
+
+    Same parameters as :func:`rasterize`; :func:`resolve` turns the result into a G-buffer.
+    """
     if not isinstance(ss, (int, np.integer)) or ss < 1:
         raise ValueError(f"ss must be an integer >= 1, got {ss!r}")
     if cull not in CULL_MODES:
         raise ValueError(f"unknown cull mode {cull!r} (expected one of {', '.join(CULL_MODES)})")
     ss = int(ss)
-    view = sample_grid(frame, ss)
-    width, height = frame.width * ss, frame.height * ss
-    keys = _depth_test(mesh, view, width * height, cull)
-    gbuffer = _resolve(mesh, view, keys, width, height)
-    if evaluate:
-        dr.eval(gbuffer.depth, gbuffer.p_world, gbuffer.n_world, gbuffer.uv, gbuffer.object_id,
-                gbuffer.triangle_id, gbuffer.mask, gbuffer.front_facing)
-    return gbuffer
+    keys = _depth_test(mesh, sample_grid(frame, ss), frame.width * ss * frame.height * ss, cull)
+    return Visibility(keys, frame, ss)
+
+
+def resolve(mesh: DeviceMesh, visible: Visibility) -> GBuffer:
+    """Step 6.: the G-buffer of the winning triangles of ``visible`` (traced, not evaluated).
+
+    The resolve's work is traced where this is called: inside a symbolic ``dr.if_stmt`` on
+    ``visible.mask`` it runs for the covered samples only (a shader's branch for the surfaces).
+    """
+    return _resolve(mesh, sample_grid(visible.frame, visible.ss), visible.keys, visible.width, visible.height)
 
 
 def _depth_test(mesh: DeviceMesh, view: SampleGrid, samples: int, cull: str = "none"):
@@ -258,21 +309,15 @@ def _depth_test(mesh: DeviceMesh, view: SampleGrid, samples: int, cull: str = "n
     y = dr.gather(B.Int32, tri.y0, owner) + B.Int32(local)
     x_lo, x_hi = _row_span(tri, owner, y, view)
     columns = dr.maximum(x_hi - x_lo + 1, 0)
-    live = dr.compress(columns > 0)
-    if dr.width(live) == 0:
-        return keys
-    span_tri = dr.gather(B.UInt32, owner, live)
-    span_y = dr.gather(B.Int32, y, live)
-    span_x = dr.gather(B.Int32, x_lo, live)
-    span_n = dr.gather(B.Int32, columns, live)
-    dr.eval(span_tri, span_y, span_x, span_n)
+    # one kernel for the rows' spans (an empty span has no pixel pairs below)
+    dr.eval(owner, y, x_lo, columns)
     # -- 4b. (span, pixel) pairs; 5. depth test
-    owner2, local2 = _enumerate(span_n)
+    owner2, local2 = _enumerate(columns)
     if owner2 is None:
         return keys
-    s = dr.gather(B.UInt32, span_tri, owner2)
-    x = dr.gather(B.Int32, span_x, owner2) + B.Int32(local2)
-    y = dr.gather(B.Int32, span_y, owner2)
+    s = dr.gather(B.UInt32, owner, owner2)
+    x = dr.gather(B.Int32, x_lo, owner2) + B.Int32(local2)
+    y = dr.gather(B.Int32, y, owner2)
     xs, ys = B.Float(x) + 0.5, B.Float(y) + 0.5
     inside = B.Bool(True)
     for k in range(3):
@@ -455,23 +500,22 @@ def _enumerate(counts):
     """
     B = backend()
     counts = B.UInt32(counts)
-    offsets = dr.prefix_sum(counts)
-    dr.eval(offsets)
-    n = dr.width(counts)
-    end = dr.opaque(B.UInt32, n - 1)
-    last = dr.gather(B.UInt32, offsets, end) + dr.gather(B.UInt32, counts, end)
-    total = int(last[0])
+    dr.eval(counts)
+    ends = dr.cumsum(counts)       # one past each item's last pair
+    dr.eval(ends)
+    total = int(ends[dr.width(ends) - 1])
     if total == 0:
         return None, None
-    nonempty = dr.compress(counts > 0)
-    # mark where each non-empty item's run starts; a running count of the marks names the item
+    starts = ends - counts
+    # mark where each item's run starts (empty items share the start of the next one); the
+    # running count of the marks, less one, is the last item starting at or before a pair:
+    # the pair's owner, as an empty item always precedes the item it shares a start with
     marks = dr.zeros(B.UInt32, total)
-    dr.scatter(marks, B.UInt32(1), dr.gather(B.UInt32, offsets, nonempty))
-    rank = dr.cumsum(marks) - 1
-    dr.eval(rank)
-    index = dr.arange(B.UInt32, total)
-    owner = dr.gather(B.UInt32, nonempty, rank)
-    local = index - dr.gather(B.UInt32, offsets, owner)
+    dr.scatter_reduce(dr.ReduceOp.Add, marks, B.UInt32(1), starts, active=starts < dr.opaque(B.UInt32, total),
+                      mode=dr.ReduceMode.Direct)
+    owner = dr.cumsum(marks) - 1
+    dr.eval(owner)
+    local = dr.arange(B.UInt32, total) - (dr.gather(B.UInt32, ends, owner) - dr.gather(B.UInt32, counts, owner))
     return owner, local
 
 

@@ -2,7 +2,10 @@
 
 ``render(scene, method=..., ss=1, fresnel="exact")`` rasterizes the scene's triangles
 (:mod:`envmap_core.raster`), then shades each sample of the sub-pixel grid in one drjit kernel,
-in **world** space, and averages the ``ss x ss`` samples of each pixel.
+in **world** space, and averages the ``ss x ss`` samples of each pixel. The kernel branches on
+coverage (a symbolic ``dr.if_stmt``): the G-buffer's resolve and the method's hooks run for the
+covered samples, the background lookup for the others, so a packet of samples that no object
+covers does only the background's work.
 
 Methods
 -------
@@ -64,7 +67,7 @@ from .environment import environment_cubemap
 from .geometry import scene_mesh
 from .image_io import read_image
 from .methods import Method, MethodSpec, ShadingInputs
-from .raster import DeviceMesh, GBuffer, rasterize, sample_grid, sample_rays, upload_mesh
+from .raster import DeviceMesh, GBuffer, Visibility, rasterize, resolve, sample_grid, sample_rays, upload_mesh, visibility
 from .scene import Camera, Diffuse, Glass, Mirror, Mix, Scene, Texture, resolve_path
 from .shading import FRESNEL_MODES, box_project, fresnel, phong, reflect, refract, texture_bilinear
 
@@ -178,6 +181,11 @@ class EnvironmentLookup:
             return box_project(p_world, dir_world, self.center, self.half_size)
         return dir_world
 
+    def radiance(self, p_world, dir_world):
+        """B.Array3f: the environment seen from ``p_world`` along ``dir_world`` (the cube map in
+        :meth:`box_direction`); a frame's background is this from the eye along the view ray."""
+        return self.sample(self.box_direction(p_world, dir_world))
+
 
 @dataclass(frozen=True)
 class _Materials:
@@ -281,12 +289,12 @@ class Renderer:
         timings["prepare"] = time.perf_counter() - start
         mark = time.perf_counter()
         frame = camera_frame(camera or self.scene.camera)
-        gbuffer, backfaces = self._rasterize(chosen, frame, ss, mesh)
+        visible, backfaces = self._rasterize(chosen, frame, ss, mesh)
         dr.sync_thread()
         timings["raster"] = time.perf_counter() - mark
         mark = time.perf_counter()
-        radiance = self._shade(gbuffer, backfaces, frame, ss, chosen, state, fresnel)
-        image, coverage = _downsample(radiance, backend().Float(gbuffer.mask), frame, ss)
+        radiance = self._shade(mesh, visible, backfaces, chosen, state, fresnel)
+        image, coverage = _downsample(radiance, backend().Float(visible.mask), frame, ss)
         dr.eval(image, coverage)
         dr.sync_thread()
         timings["shade"] = time.perf_counter() - mark
@@ -332,7 +340,7 @@ class Renderer:
     def _coverage(self, camera: Camera, ss: int) -> np.ndarray:
         """float32 [H, W]: the fraction of each pixel's ``ss x ss`` samples on an object (the rasterizer's)."""
         frame = camera_frame(camera)
-        covered = backend().Float(rasterize(self.mesh, frame, ss).mask)
+        covered = backend().Float(visibility(self.mesh, frame, ss).mask)
         _, coverage = _downsample(backend().Array3f(covered, covered, covered), covered, frame, ss)
         dr.eval(coverage)
         return np.array(coverage.numpy(), np.float32).reshape(frame.height, frame.width)
@@ -345,24 +353,23 @@ class Renderer:
         chosen = check_method(method, fresnel, ss, params)
         state = self.prepared(chosen)
         frame = camera_frame(camera or self.scene.camera)
-        gbuffer, backfaces = self._rasterize(chosen, frame, int(ss))
-        inputs, _ = self._inputs(gbuffer, backfaces, frame, int(ss), chosen, state, fresnel)
-        return inputs
+        visible, backfaces = self._rasterize(chosen, frame, int(ss))
+        return self._inputs(resolve(self.mesh, visible), backfaces, frame, int(ss), chosen, state, fresnel)
 
     def _rasterize(self, chosen: MethodSpec, frame: CameraFrame, ss: int, mesh: DeviceMesh | None = None):
-        """The G-buffer of the visible surfaces of ``mesh`` (default: the whole scene) and, when the
-        method needs it, of the back faces."""
+        """The :class:`~envmap_core.raster.Visibility` of ``mesh`` (default: the whole scene) and, when
+        the method needs it, the G-buffer of the back faces (traced, not evaluated)."""
         mesh = mesh or self.mesh
-        gbuffer = rasterize(mesh, frame, ss, evaluate=False)
+        visible = visibility(mesh, frame, ss)
         backfaces = None
         if "backfaces" in chosen.method.needs:
             backfaces = rasterize(mesh, frame, ss, evaluate=False, cull="front")
-        return gbuffer, backfaces
+        return visible, backfaces
 
     # -- shading -----------------------------------------------------------------------------
 
     def _inputs(self, gbuffer: GBuffer, backfaces, frame: CameraFrame, ss: int, chosen: MethodSpec, state,
-                fresnel_mode: str = "exact"):
+                fresnel_mode: str = "exact") -> ShadingInputs:
         """The :class:`~envmap_core.methods.ShadingInputs` of every sample."""
         view = sample_grid(frame, ss)
         _, d = sample_rays(view, gbuffer.width * gbuffer.height)
@@ -379,15 +386,38 @@ class Renderer:
             forward_world=view.forward, covered=covered, front=front, object_id=gbuffer.object_id,
             gbuffer=gbuffer, environment=self.environment, renderer=self, params=chosen.param_dict(),
             state=state, backfaces=backfaces, frame=frame, fresnel=fresnel_mode)
-        return inputs, view_dir
+        return inputs
 
-    def _shade(self, gbuffer: GBuffer, backfaces, frame: CameraFrame, ss: int, chosen: MethodSpec, state,
+    def _shade(self, mesh: DeviceMesh, visible: Visibility, backfaces, chosen: MethodSpec, state,
                fresnel_mode: str):
-        """B.Array3f radiance of every sample."""
+        """B.Array3f radiance of every sample: a symbolic branch on coverage, the surfaces'
+        shading (:meth:`_shade_surface`, the G-buffer resolved inside it) on covered samples and
+        the background elsewhere. A packet of samples all on one side runs only that side."""
+        frame, ss = visible.frame, visible.ss
+
+        def surface():
+            return (self._shade_surface(resolve(mesh, visible), backfaces, frame, ss, chosen, state, fresnel_mode),)
+
+        def background():
+            return (self._background(frame, ss),)
+
+        radiance, = dr.if_stmt(args=(), cond=visible.mask, true_fn=surface, false_fn=background,
+                               mode="symbolic", label="shade")
+        return radiance
+
+    def _background(self, frame: CameraFrame, ss: int):
+        """B.Array3f: the environment along every sample's view ray, from the eye."""
+        view = sample_grid(frame, ss)
+        _, d = sample_rays(view, frame.width * ss * frame.height * ss)
+        return self.environment.radiance(view.origin, dr.normalize(d))
+
+    def _shade_surface(self, gbuffer: GBuffer, backfaces, frame: CameraFrame, ss: int, chosen: MethodSpec, state,
+                       fresnel_mode: str):
+        """B.Array3f radiance of the covered samples (the others' values are left to the caller)."""
         B = backend()
         m = self.materials
         method = chosen.method
-        inputs, view_dir = self._inputs(gbuffer, backfaces, frame, ss, chosen, state, fresnel_mode)
+        inputs = self._inputs(gbuffer, backfaces, frame, ss, chosen, state, fresnel_mode)
         covered, front, n, n_side = inputs.covered, inputs.front, gbuffer.n_world, inputs.n_world
         p_world = inputs.p_world
         e = dr.select(covered, method.eye(inputs), inputs.e_view)
@@ -404,13 +434,12 @@ class Renderer:
             cos_i = dr.abs(dr.dot(n, e))
             f = fresnel(dr.select(front, cos_i, -cos_i), ior, fresnel_mode)
             weight_r = weight_r + c_refr * f
-        # the reflection, and the background (the environment along the view ray)
+        # the reflection
         if method.reflection is not None:
             reflected = method.reflection(inputs, e, r)
         else:
             reflected = method.radiance(inputs, p_world, r)
-        background = self.environment.sample(self.environment.box_direction(inputs.origin_world, view_dir))
-        radiance = dr.select(covered, weight_r * reflected, background)
+        radiance = weight_r * reflected
         if c_refr is not None:
             if method.transmission is not None:
                 transmitted = method.transmission(inputs, e, ior)

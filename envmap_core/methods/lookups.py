@@ -27,7 +27,7 @@ def constant_eye(inputs: ShadingInputs):
 
 def box_radiance(inputs: ShadingInputs, p_world, dir_world):
     """The environment box seen from ``p_world`` along ``dir_world`` (distant environment: at infinity)."""
-    return inputs.environment.sample(inputs.environment.box_direction(p_world, dir_world))
+    return inputs.environment.radiance(p_world, dir_world)
 
 
 CONSTANT_EYE = register(Method(
