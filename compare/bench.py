@@ -14,12 +14,16 @@ renderer's) for every method:
   peak memory of a fresh process rendering 1024^2.
 
 Times are medians over warm frames (after one warm-up frame; the frame clock is
-:func:`compare.engine.timing.time_frames`, the case engine's), in milliseconds. Nothing here
-asserts a speed: the numbers go into the JSON only.
+:func:`compare.engine.timing.time_frames`, the case engine's), in milliseconds. Beside each
+configuration's times, ``launches_per_frame`` counts what one more warm frame launched on the drjit
+backend (its kernel history): ``jit`` compiled kernels, ``total`` every launch (memsets of the
+frame's opaque scalars, copies, prefix sums and compressions included). Nothing here asserts a
+speed: the numbers go into the JSON only.
 """
 
 from __future__ import annotations
 
+import collections
 import datetime
 import json
 import os
@@ -42,7 +46,8 @@ from envmap_core.scene import Camera, Environment, Mirror, Object, Scene, dump_s
 
 from compare.engine import timing
 
-__all__ = ["run_bench", "gl_peer_scene", "sphere_scene", "default_gl_peer", "BENCH_SCHEMA", "GL_PEER_ENV"]
+__all__ = ["run_bench", "gl_peer_scene", "sphere_scene", "default_gl_peer", "frame_launches", "BENCH_SCHEMA",
+           "GL_PEER_ENV"]
 
 BENCH_SCHEMA = 1
 GL_PEER_ENV = "ENVMAP_GL_PEER"   # environment variable naming the OpenGL peer gl_peer.py
@@ -101,6 +106,25 @@ def _method_times(renderer, method: str, frames: int, ss: int = 1) -> dict:
             "frames": frames, "stages_ms": stages}
 
 
+def frame_launches(renderer, method: str, ss: int = 1) -> dict:
+    """What one frame of ``renderer.render(method, ss=ss)`` launches on the drjit backend.
+
+    Returns ``{"jit": compiled kernels run, "total": every launch, "by_type": {kind: count}}``
+    from drjit's kernel history of that frame (kinds as drjit names them: ``JIT``, ``Memset``,
+    ``Memcpy``, ``BlockPrefixReduce``, ``Compress``, ...). The history flag is restored after.
+    """
+    enabled = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()                      # drops what was recorded before the frame
+        renderer.render(method, ss=ss)
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, enabled)
+    kinds = collections.Counter(str(entry["type"]).rsplit(".", 1)[-1] for entry in history)
+    return {"jit": kinds.get("JIT", 0), "total": len(history), "by_type": dict(sorted(kinds.items()))}
+
+
 def _methods() -> tuple[str, ...]:
     """Every registered cube-map method (engines render their frames elsewhere: the report times them):
     each is timed beside box_projected."""
@@ -114,7 +138,8 @@ def _config(scene: Scene, frames: int, methods=None) -> dict:
     setup = time.perf_counter() - start
     out = {"triangles": renderer.mesh.triangle_count, "resolution": scene.camera.resolution[0],
            "setup_ms": round(1e3 * setup, 3),
-           "methods": {m: _method_times(renderer, m, frames) for m in methods}}
+           "methods": {m: {**_method_times(renderer, m, frames), "launches_per_frame": frame_launches(renderer, m)}
+                       for m in methods}}
     del renderer
     return out
 

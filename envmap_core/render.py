@@ -401,8 +401,8 @@ class Renderer:
         def background():
             return (self._background(frame, ss),)
 
-        radiance, = dr.if_stmt(args=(), cond=visible.mask, true_fn=surface, false_fn=background,
-                               mode="symbolic", label="shade")
+        # symbolic unless drjit's SymbolicConditionals flag is off (then both sides run everywhere)
+        radiance, = dr.if_stmt(args=(), cond=visible.mask, true_fn=surface, false_fn=background, label="shade")
         return radiance
 
     def _background(self, frame: CameraFrame, ss: int):
