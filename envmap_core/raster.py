@@ -124,10 +124,13 @@ class Visibility:
         The camera the grid belongs to.
     ss : int
         Samples per pixel along each axis.
+    view : SampleGrid
+        ``sample_grid(frame, ss)``, made once for the frame's kernels.
     """
     keys: object
     frame: CameraFrame
     ss: int
+    view: SampleGrid
 
     @property
     def width(self) -> int:
@@ -270,8 +273,9 @@ def visibility(mesh: DeviceMesh, frame: CameraFrame, ss: int = 1, *, cull: str =
     if cull not in CULL_MODES:
         raise ValueError(f"unknown cull mode {cull!r} (expected one of {', '.join(CULL_MODES)})")
     ss = int(ss)
-    keys = _depth_test(mesh, sample_grid(frame, ss), frame.width * ss * frame.height * ss, cull)
-    return Visibility(keys, frame, ss)
+    view = sample_grid(frame, ss)
+    keys = _depth_test(mesh, view, frame.width * ss * frame.height * ss, cull)
+    return Visibility(keys, frame, ss, view)
 
 
 def resolve(mesh: DeviceMesh, visible: Visibility) -> GBuffer:
@@ -280,7 +284,7 @@ def resolve(mesh: DeviceMesh, visible: Visibility) -> GBuffer:
     The resolve's work is traced where this is called: inside a symbolic ``dr.if_stmt`` on
     ``visible.mask`` it runs for the covered samples only (a shader's branch for the surfaces).
     """
-    return _resolve(mesh, sample_grid(visible.frame, visible.ss), visible.keys, visible.width, visible.height)
+    return _resolve(mesh, visible.view, visible.keys, visible.width, visible.height)
 
 
 def _depth_test(mesh: DeviceMesh, view: SampleGrid, samples: int, cull: str = "none"):

@@ -67,7 +67,7 @@ from .environment import environment_cubemap
 from .geometry import scene_mesh
 from .image_io import read_image
 from .methods import Method, MethodSpec, ShadingInputs
-from .raster import DeviceMesh, GBuffer, Visibility, rasterize, resolve, sample_grid, sample_rays, upload_mesh, visibility
+from .raster import DeviceMesh, GBuffer, Visibility, rasterize, resolve, sample_rays, upload_mesh, visibility
 from .scene import Camera, Diffuse, Glass, Mirror, Mix, Scene, Texture, resolve_path
 from .shading import FRESNEL_MODES, box_project, fresnel, phong, reflect, refract, texture_bilinear
 
@@ -354,7 +354,7 @@ class Renderer:
         state = self.prepared(chosen)
         frame = camera_frame(camera or self.scene.camera)
         visible, backfaces = self._rasterize(chosen, frame, int(ss))
-        return self._inputs(resolve(self.mesh, visible), backfaces, frame, int(ss), chosen, state, fresnel)
+        return self._inputs(visible, resolve(self.mesh, visible), backfaces, chosen, state, fresnel)
 
     def _rasterize(self, chosen: MethodSpec, frame: CameraFrame, ss: int, mesh: DeviceMesh | None = None):
         """The :class:`~envmap_core.raster.Visibility` of ``mesh`` (default: the whole scene) and, when
@@ -368,10 +368,11 @@ class Renderer:
 
     # -- shading -----------------------------------------------------------------------------
 
-    def _inputs(self, gbuffer: GBuffer, backfaces, frame: CameraFrame, ss: int, chosen: MethodSpec, state,
+    def _inputs(self, visible: Visibility, gbuffer: GBuffer, backfaces, chosen: MethodSpec, state,
                 fresnel_mode: str = "exact") -> ShadingInputs:
-        """The :class:`~envmap_core.methods.ShadingInputs` of every sample."""
-        view = sample_grid(frame, ss)
+        """The :class:`~envmap_core.methods.ShadingInputs` of every sample of ``visible`` (``gbuffer``
+        its resolve)."""
+        view = visible.view
         _, d = sample_rays(view, gbuffer.width * gbuffer.height)
         covered = gbuffer.mask
         origin = view.origin
@@ -385,7 +386,7 @@ class Renderer:
             p_world=p_world, n_world=dr.select(front, n, -n), e_view=e_view, origin_world=origin,
             forward_world=view.forward, covered=covered, front=front, object_id=gbuffer.object_id,
             gbuffer=gbuffer, environment=self.environment, renderer=self, params=chosen.param_dict(),
-            state=state, backfaces=backfaces, frame=frame, fresnel=fresnel_mode)
+            state=state, backfaces=backfaces, frame=visible.frame, fresnel=fresnel_mode)
         return inputs
 
     def _shade(self, mesh: DeviceMesh, visible: Visibility, backfaces, chosen: MethodSpec, state,
@@ -393,31 +394,29 @@ class Renderer:
         """B.Array3f radiance of every sample: a symbolic branch on coverage, the surfaces'
         shading (:meth:`_shade_surface`, the G-buffer resolved inside it) on covered samples and
         the background elsewhere. A packet of samples all on one side runs only that side."""
-        frame, ss = visible.frame, visible.ss
-
         def surface():
-            return (self._shade_surface(resolve(mesh, visible), backfaces, frame, ss, chosen, state, fresnel_mode),)
+            return (self._shade_surface(visible, resolve(mesh, visible), backfaces, chosen, state, fresnel_mode),)
 
         def background():
-            return (self._background(frame, ss),)
+            return (self._background(visible),)
 
         # symbolic unless drjit's SymbolicConditionals flag is off (then both sides run everywhere)
         radiance, = dr.if_stmt(args=(), cond=visible.mask, true_fn=surface, false_fn=background, label="shade")
         return radiance
 
-    def _background(self, frame: CameraFrame, ss: int):
+    def _background(self, visible: Visibility):
         """B.Array3f: the environment along every sample's view ray, from the eye."""
-        view = sample_grid(frame, ss)
-        _, d = sample_rays(view, frame.width * ss * frame.height * ss)
+        view = visible.view
+        _, d = sample_rays(view, visible.width * visible.height)
         return self.environment.radiance(view.origin, dr.normalize(d))
 
-    def _shade_surface(self, gbuffer: GBuffer, backfaces, frame: CameraFrame, ss: int, chosen: MethodSpec, state,
+    def _shade_surface(self, visible: Visibility, gbuffer: GBuffer, backfaces, chosen: MethodSpec, state,
                        fresnel_mode: str):
         """B.Array3f radiance of the covered samples (the others' values are left to the caller)."""
         B = backend()
         m = self.materials
         method = chosen.method
-        inputs = self._inputs(gbuffer, backfaces, frame, ss, chosen, state, fresnel_mode)
+        inputs = self._inputs(visible, gbuffer, backfaces, chosen, state, fresnel_mode)
         covered, front, n, n_side = inputs.covered, inputs.front, gbuffer.n_world, inputs.n_world
         p_world = inputs.p_world
         e = dr.select(covered, method.eye(inputs), inputs.e_view)
