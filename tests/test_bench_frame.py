@@ -1,6 +1,8 @@
 """The frame's fast paths: the rasterizer's enumeration of (item, k) pairs, the shading kernel's
 branch on coverage, and the benchmark's count of what a frame launches."""
 
+from pathlib import Path
+
 import drjit as dr
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from envmap_core.raster import _enumerate
 from envmap_core.render import Renderer
 from envmap_core.scene import Camera, Environment, Glass, Mirror, Object, Scene
 
-from conftest import SCENES
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
 
 def _scene():
