@@ -179,6 +179,23 @@ def test04_fit_recovers_room_offsets_centre(groundtruth_cache):
     assert result.losses[-1] < 0.1 * result.losses[0]
 
 
+def test04b_a_fit_repeats_bit_for_bit(groundtruth_cache):
+    """Two fits of the same case end at the same values with the same losses, with drjit set to two
+    threads around them: the descent's own single thread is what makes the gradients' atomic sums
+    repeat (without it, room_offset's test fit ended at 35.6, 29.3 or 27.6 dB in three runs)."""
+    scene = load_scene(SCENES / "room_offset.toml")
+    configured = registry.spec("box_projected", {"proxy_center": "0.3,0,0"})
+    before = dr.thread_count()
+    dr.set_thread_count(2)
+    try:
+        first, second = (fit_method(scene, configured, QUICK, steps=40, cache_dir=groundtruth_cache)
+                         for _ in range(2))
+    finally:
+        dr.set_thread_count(before)
+    assert first.losses == second.losses
+    assert first.after.values == second.after.values
+
+
 def test05_the_fit_command_prints_and_writes_its_json(tmp_path, capsys, groundtruth_cache):
     """``fit --json --out DIR``: the printed JSON is the file's (written whole, no temporary left), with
     psnr_masked before and after and the fitted values as ``--param`` values that parse back. The

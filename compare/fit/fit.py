@@ -12,7 +12,10 @@ Pipeline
    with one second moment per group of parameters (the centre's three, the half sizes' three): a
    direction the image hardly constrains then moves little, where Adam's own per-parameter scaling
    gives it full-length steps of its noise. The fit's result is the ``x`` of the lowest loss it met,
-   the start's included: a fit never ends worse than it began.
+   the start's included: a fit never ends worse than it began. The descent runs on one drjit thread
+   (:func:`_one_thread`): the backward pass accumulates gradients with atomic adds, in thread order,
+   so with two threads their last bits differed run to run and Adam's path with them (room_offset's
+   test fit ended at 35.6, 29.3 or 27.6 dB in three runs); on one thread it repeats bit for bit.
 3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
    scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
 
@@ -40,6 +43,7 @@ JSON gives, ``--param`` ready).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -192,6 +196,17 @@ def _device_truth(truth: np.ndarray, mask: np.ndarray):
     return B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))), B.Float(mask.reshape(-1).astype(np.float32))
 
 
+@contextlib.contextmanager
+def _one_thread():
+    """drjit's LLVM backend on one thread inside the block (its thread count restored after)."""
+    before = dr.thread_count()
+    dr.set_thread_count(1)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(before)
+
+
 def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.ndarray, mask: np.ndarray,
              ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
     """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, the loss at each step)."""
@@ -200,7 +215,7 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.nd
     state = adam_start(len(x))
     count = 3.0 * float(mask.sum())
     losses, best = [], (math.inf, x)
-    with differentiable():
+    with differentiable(), _one_thread():
         renderer = Renderer(scene)
         truth_dr, weight = _device_truth(truth, mask)
         for step in range(steps):
