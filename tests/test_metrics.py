@@ -369,3 +369,60 @@ def test16_ev_error_counts_stops_of_light_on_unclipped_values():
     assert metrics.ev_error(grey, np.zeros_like(grey)) == math.inf
     assert math.isnan(metrics.ev_error(np.zeros_like(grey), grey))
     assert math.isnan(metrics.ev_error(grey, grey, mask=np.zeros((16, 16), bool)))
+
+
+def test17_ssim_map_is_skimages_to_the_bit(rng):
+    """Independent: scikit-image's own structural_similarity (full map, Wang et al. settings) of the scored
+    images. Bug caught: the transcription of its steps drifting (another order of operations, a filter
+    across channels, sample covariance, other constants), or the reference's kept moments taken from another
+    display transform."""
+    from compare.scoring.display import display_image
+    from envmap_core.scene import Display
+    for shape, shown in (((48, 64), None), ((11, 13), None), ((40, 40), Display(exposure=-1.0, tonemap="aces"))):
+        true = (rng.random((*shape, 3)) * 1.5).astype(np.float32)
+        test = np.clip(true + rng.normal(0.0, 0.1, true.shape), 0.0, None).astype(np.float32)
+        _, expected = structural_similarity(display_image(true, shown).astype(np.float64),
+                                            display_image(test, shown).astype(np.float64), full=True,
+                                            gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
+                                            channel_axis=-1, data_range=1.0)
+        assert np.array_equal(metrics.ssim_map(true, test, display=shown), expected)
+        mask = np.ones(shape, bool)
+        assert metrics.score(true, test, mask=mask, display=shown)["ssim"] == float(expected[5:-5, 5:-5].mean())
+
+
+def test18_hdr_flip_range_is_what_flip_picks_with_its_own_count(rng):
+    """Independent: FLIP's HDR mode left to pick start, stop and the number of exposures itself
+    (flip_evaluator.evaluate(reference, reference, "HDR")). Bug caught: the range asked for with a fixed
+    count and the count not FLIP's rule on its start and stop (float32 ceil), or start and stop moved by it."""
+    import flip_evaluator
+    sun = _bright_discs(rng)
+    sun[30:33, 30:33] = 5000.0                              # a sun: a range of many stops
+    narrow = (rng.random((32, 32, 3)) * 0.5 + 0.9).astype(np.float32)    # just above 1: FLIP's least count, 2
+    for true in (_bright_discs(rng), sun, narrow):
+        _, _, picked = flip_evaluator.evaluate(true, true, "HDR", applyMagma=False)
+        exposures = metrics.hdr_flip_exposures(true)
+        assert (exposures.start, exposures.stop, exposures.count) == (
+            picked["startExposure"], picked["stopExposure"], picked["numExposures"])
+    assert metrics.hdr_flip_exposures(sun).count > 10 and metrics.hdr_flip_exposures(narrow).count == 2
+
+
+def test19_a_reference_is_known_by_its_values(rng):
+    """Independent: the scores of a fresh copy of each reference against scores by hand (PSNR from the
+    scored images, FLIP from flip_evaluator on them). Bug caught: a reference's kept arrays found by the
+    array's identity, or kept as the caller's array, so a reference changed in place after it was scored
+    (or another reference in the same memory) scores as the old one."""
+    import flip_evaluator
+    from compare.scoring.display import display_image
+    true, test = _image(rng), _image(rng)
+    mask = np.ones(true.shape[:2], bool)
+    first = metrics.score(true, test, mask=mask)
+    true *= 0.5                                                 # the same array, other values
+    second = metrics.score(true, test, mask=mask)
+    scored_true, scored_test = display_image(true), display_image(test)
+    mse = float(((scored_true.astype(np.float64) - scored_test) ** 2).mean())
+    assert second["psnr"] == pytest.approx(10 * math.log10(1 / mse), rel=1e-12) and second["psnr"] != first["psnr"]
+    error, _, _ = flip_evaluator.evaluate(scored_true, scored_test, "LDR", applyMagma=False)
+    assert second["flip"] == float(np.mean(error, dtype=np.float64))
+    # a copy (as a worker receives it) finds the same arrays and scores the same
+    assert metrics.score(true.copy(), test, mask=mask) == second
+    assert not metrics.reference_display(true).flags.writeable

@@ -26,7 +26,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from envmap_core.files import write_atomic
 from matplotlib.figure import Figure   # not pyplot: no GUI backend, no global state
 
-from compare.scoring.metrics import to_display
+from compare.scoring.metrics import reference_display, to_display
 
 __all__ = ["KINDS", "abs_difference", "absdiff_scale", "false_colour", "write_map", "write_colorbar",
            "write_figure"]
@@ -41,7 +41,7 @@ def abs_difference(image_true, image_test) -> np.ndarray:
     image_true, image_test = np.asarray(image_true), np.asarray(image_test)
     if image_true.shape != image_test.shape or image_true.ndim != 3:
         raise ValueError(f"shape mismatch: image_true {image_true.shape}, image_test {image_test.shape}")
-    return np.abs(to_display(image_test) - to_display(image_true)).mean(axis=-1)
+    return np.abs(to_display(image_test) - reference_display(image_true)).mean(axis=-1)
 
 
 def absdiff_scale(diffs) -> float:

@@ -46,6 +46,17 @@ their error maps over the mask; masked SSIM is the mean of the SSIM map over the
 mask's edge straddles the background, and the image's own 5-px border is dropped as scikit-image
 drops it for the whole-image mean. An empty (eroded) mask gives NaN.
 
+Shared work
+-----------
+Every score of a test image against one reference needs the same arrays of the reference alone: its
+scored image, SSIM's gaussian-weighted mean and mean square of it, its linear values. They are computed
+once per reference image (and display transform) and kept for the last few references
+(:func:`reference_display`; keyed by the image's values, so a reference that reaches a worker as a
+copy is recognised too), and each test image is brought to the display once per :func:`score`. SSIM is
+therefore computed here, step for step as ``skimage.metrics.structural_similarity`` computes its map
+(the same filters, in the same order, on the same float64 values: the maps are equal to the bit,
+which ``tests/test_metrics.py`` checks), with the reference's two moments kept.
+
 Errors
 ------
 A shape mismatch, a non-3-channel image, NaN or Inf values, an image smaller than the SSIM window
@@ -66,31 +77,46 @@ minimization", SIGGRAPH Asia 2011 (relMSE with eps = 0.01).
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
+from functools import cached_property
 
-import flip_evaluator
-import numpy as np
-from scipy import ndimage
-from skimage.metrics import structural_similarity
+# FLIP runs on OpenMP threads (the libgomp that flip-evaluator ships), whose default is to spin while
+# they wait at the end of each of FLIP's parallel loops: on a machine whose cores are busy (other
+# processes, a run's other workers) a spinning thread holds the core that the thread it waits for
+# needs. Measured with 5 to 7 processes running on 2 cores: a 192 x 192 LDR-FLIP 184 ms (spinning)
+# against 88 ms (waiting passively, the same as one thread). The threads split the pixels and each
+# pixel's arithmetic is the same either way: no value changes. It must be set before libgomp loads,
+# i.e. before flip_evaluator is imported; a policy set by the user is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from envmap_core.scene import Display
+import flip_evaluator  # noqa: E402  (after the OpenMP setting above)
+import numpy as np  # noqa: E402
+from scipy import ndimage  # noqa: E402
 
-from compare.scoring import display as display_transform
+from envmap_core.scene import Display  # noqa: E402
+
+from compare.scoring import display as display_transform  # noqa: E402
 
 __all__ = ["HIGHER_IS_BETTER", "higher_is_better", "better", "noise_floor_psnr", "FLOOR_MARGIN_DB", "at_floor", "SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
            "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "LUMINANCE", "ev_error", "score", "score_and_flip_map"]
 __all__ += ["nan_scores", "HdrFlipExposures", "hdr_flip_exposures", "hdr_flip_map", "hdr_flip",
-            "describe_scored_images"]
+            "describe_scored_images", "reference_display"]
 
 SCORED_IMAGES = "linear RGB clipped to [0, 1], then sRGB-encoded; data_range 1"
 SSIM_BORDER = 5           # px removed from the mask for masked SSIM (the SSIM window's radius)
 RELMSE_EPS = 0.01         # relMSE denominator offset (Rousselle et al. 2011)
 LUMINANCE = (0.2126, 0.7152, 0.0722)   # Rec. 709 / sRGB luminance of linear RGB (ITU-R BT.709-6, item 3.2)
 METRIC_NAMES = ("psnr", "ssim", "flip", "hdr_flip", "relmse", "ev_error")
-_SSIM_OPTIONS = dict(gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
-                     channel_axis=-1, data_range=1.0)   # Wang et al. 2004
+# skimage's structural_similarity(gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0)
+# (Wang et al. 2004): its gaussian window truncated at 3.5 sigma, its K1 and K2
+_SSIM_SIGMA, _SSIM_TRUNCATE, _SSIM_K1, _SSIM_K2, _SSIM_DATA_RANGE = 1.5, 3.5, 0.01, 0.03, 1.0
 _SSIM_WINDOW = 11         # 2 * int(3.5 * 1.5 + 0.5) + 1: skimage's window for sigma 1.5
+_REFERENCES_KEPT = 4      # references whose own arrays are kept (:func:`_reference`)
 
 
 # ---------------------------------------------------------------------------- directions
@@ -162,6 +188,98 @@ def is_hdr(image_true) -> bool:
     return bool(np.max(image_true) > 1.0)
 
 
+# ---------------------------------------------------------------------------- the reference's own arrays
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+class _Shown:
+    """A reference under one display transform: its scored image and SSIM's moments of it, each computed
+    on first use (read-only arrays)."""
+
+    def __init__(self, linear: np.ndarray, display: Display):
+        self._linear, self._display = linear, display
+
+    @cached_property
+    def scored(self) -> np.ndarray:
+        """float32 [H, W, 3]: :func:`to_display` of the reference."""
+        return _read_only(to_display(self._linear, self._display))
+
+    @cached_property
+    def scored64(self) -> np.ndarray:
+        """float64 [H, W, 3]: the scored reference as SSIM and PSNR compute with it."""
+        return _read_only(self.scored.astype(np.float64))
+
+    @cached_property
+    def ssim_moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """SSIM's gaussian-weighted mean and mean square of the scored reference, float64 [H, W, 3] each."""
+        x = self.scored64
+        return _read_only(_ssim_filter(x)), _read_only(_ssim_filter(x * x))
+
+
+class _Reference:
+    """What every score against one reference image needs of the reference alone (module docstring,
+    "Shared work"), from a private, read-only copy of its validated float32 [H, W, 3] linear values."""
+
+    def __init__(self, image_true: np.ndarray):
+        self.linear = _read_only(np.array(image_true, np.float32))     # a copy: the caller's array may change
+        self._shown: dict[Display, _Shown] = {}
+
+    def shown(self, display: Display | None) -> _Shown:
+        """The reference under ``display`` (None: the default)."""
+        display = display or display_transform.DEFAULT_DISPLAY
+        if display not in self._shown:
+            self._shown[display] = _Shown(self.linear, display)
+        return self._shown[display]
+
+    @cached_property
+    def linear64(self) -> np.ndarray:
+        return _read_only(self.linear.astype(np.float64))
+
+    @cached_property
+    def relmse_denominator(self) -> np.ndarray:
+        """float64 [H, W, 3]: ``true^2 + RELMSE_EPS``."""
+        return _read_only(self.linear64 ** 2 + RELMSE_EPS)
+
+    @cached_property
+    def mean_luminance(self) -> float:
+        return _mean_luminance(self.linear, None)
+
+
+_references: OrderedDict[tuple, _Reference] = OrderedDict()
+_references_lock = threading.Lock()
+
+
+def _reference(image_true: np.ndarray) -> _Reference:
+    """The :class:`_Reference` of the validated float32 [H, W, 3] ``image_true``: one object for equal
+    values (found by a digest of them, so a copy is found too), the last :data:`_REFERENCES_KEPT` kept."""
+    values = np.ascontiguousarray(image_true)
+    key = (values.shape, values.dtype.str, hashlib.sha1(values, usedforsecurity=False).digest())
+    with _references_lock:
+        if key in _references:
+            _references.move_to_end(key)
+            return _references[key]
+    made = _Reference(values)
+    with _references_lock:
+        made = _references.setdefault(key, made)
+        while len(_references) > _REFERENCES_KEPT:
+            _references.popitem(last=False)
+    return made
+
+
+def reference_display(image_true, display: Display | None = None) -> np.ndarray:
+    """:func:`to_display` of a reference image (float [H, W, 3] linear), float32 [H, W, 3], read-only:
+    computed once per reference image and display transform (the last few references kept), as every
+    score against it uses it. ValueError for another shape; NaN and Inf values are displayed as
+    :func:`to_display` displays them."""
+    image = np.asarray(image_true, np.float32)
+    if image.ndim != 3 or image.shape[-1] != 3:
+        raise ValueError(f"image_true: expected an image of shape [H, W, 3], got {image.shape}")
+    return _reference(image).shown(display).scored
+
+
 # ---------------------------------------------------------------------------- PSNR
 
 def psnr(image_true, image_test, *, mask=None, display: Display | None = None) -> float:
@@ -182,7 +300,7 @@ def psnr(image_true, image_test, *, mask=None, display: Display | None = None) -
         ``10 log10(1 / MSE)``; ``inf`` for identical scored images, NaN for an empty mask.
     """
     image_true, image_test, mask = _check_pair(image_true, image_test, mask)
-    squared = (to_display(image_true, display).astype(np.float64) - to_display(image_test, display)) ** 2
+    squared = (_reference(image_true).shown(display).scored64 - to_display(image_test, display)) ** 2
     if mask is not None:
         if not mask.any():
             return math.nan
@@ -193,16 +311,40 @@ def psnr(image_true, image_test, *, mask=None, display: Display | None = None) -
 
 # ---------------------------------------------------------------------------- SSIM
 
+def _ssim_filter(values: np.ndarray) -> np.ndarray:
+    """SSIM's window over each channel of float64 [H, W, 3] apart: skimage's gaussian (sigma 1.5,
+    truncated at 3.5 sigma: 11 taps), edges reflected; per channel the same filter as skimage's."""
+    return ndimage.gaussian_filter(values, sigma=(_SSIM_SIGMA, _SSIM_SIGMA, 0.0), truncate=_SSIM_TRUNCATE,
+                                   mode="reflect")
+
+
+def _check_ssim_size(shape) -> None:
+    if min(shape[:2]) < _SSIM_WINDOW:
+        raise ValueError(f"SSIM needs images of at least {_SSIM_WINDOW} x {_SSIM_WINDOW} pixels, "
+                         f"got {shape[1]} x {shape[0]}")
+
+
+def _ssim_full(shown: _Shown, scored_test: np.ndarray) -> np.ndarray:
+    """The SSIM map, float64 [H, W, 3], of a test image's scored values (float32 [H, W, 3]) against a
+    reference under one display: ``skimage.metrics.structural_similarity(..., full=True)`` with the module's
+    options, its steps in its order on all three channels at once, the reference's moments kept."""
+    x, y = shown.scored64, scored_test.astype(np.float64)
+    ux, uxx = shown.ssim_moments
+    uy, uyy, uxy = _ssim_filter(y), _ssim_filter(y * y), _ssim_filter(x * y)
+    # population covariance (skimage's cov_norm is 1.0)
+    vx, vy, vxy = uxx - ux * ux, uyy - uy * uy, uxy - ux * uy
+    c1, c2 = (_SSIM_K1 * _SSIM_DATA_RANGE) ** 2, (_SSIM_K2 * _SSIM_DATA_RANGE) ** 2
+    a1, a2, b1, b2 = 2 * ux * uy + c1, 2 * vxy + c2, ux ** 2 + uy ** 2 + c1, vx + vy + c2
+    return (a1 * a2) / (b1 * b2)
+
+
 def ssim_map(image_true, image_test, *, display: Display | None = None) -> np.ndarray:
     """The SSIM map, float64 [H, W, 3] (one per channel), of the scored images (``display``, default
-    clip), Wang et al. 2004 settings."""
+    clip), Wang et al. 2004 settings: equal to ``skimage.metrics.structural_similarity``'s full map
+    (``gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1, channel_axis=-1``)."""
     image_true, image_test, _ = _check_pair(image_true, image_test, None)
-    if min(image_true.shape[:2]) < _SSIM_WINDOW:
-        raise ValueError(f"SSIM needs images of at least {_SSIM_WINDOW} x {_SSIM_WINDOW} pixels, "
-                         f"got {image_true.shape[1]} x {image_true.shape[0]}")
-    _, full = structural_similarity(to_display(image_true, display).astype(np.float64),
-                                    to_display(image_test, display).astype(np.float64), full=True, **_SSIM_OPTIONS)
-    return full
+    _check_ssim_size(image_true.shape)
+    return _ssim_full(_reference(image_true).shown(display), to_display(image_test, display))
 
 
 def _ssim_region(mask: np.ndarray | None, shape) -> np.ndarray:
@@ -245,10 +387,16 @@ def flip_map(image_true, image_test, *, display: Display | None = None) -> np.nd
     """FLIP's per-pixel error, float32 [H, W] in [0, 1], of the scored images (LDR-FLIP, 67 ppd;
     ``display`` as :func:`to_display`)."""
     image_true, image_test, _ = _check_pair(image_true, image_test, None)
-    # validated, finite, contiguous float32 in [0, 1]: nothing that reaches FLIP's sys.exit
-    error, _, _ = flip_evaluator.evaluate(to_display(image_true, display), to_display(image_test, display), "LDR",
-                                          applyMagma=False)
-    return np.asarray(error, np.float32).reshape(image_true.shape[:2])
+    return _flip_error(_reference(image_true).shown(display), to_display(image_test, display))
+
+
+def _flip_error(shown: _Shown, scored_test: np.ndarray) -> np.ndarray:
+    """FLIP's error map, float32 [H, W], of a test image's scored values against a reference under one display."""
+    # validated, finite, contiguous float32 in [0, 1]: nothing that reaches FLIP's sys.exit; copies of its
+    # own (it takes writable arrays, and the reference's are kept)
+    error, _, _ = flip_evaluator.evaluate(np.array(shown.scored), np.array(scored_test, np.float32), "LDR",
+                                          applyMagma=False, computeMeanError=False)
+    return np.asarray(error, np.float32).reshape(scored_test.shape[:2])
 
 
 def flip(image_true, image_test, *, mask=None, display: Display | None = None) -> float:
@@ -310,8 +458,11 @@ def hdr_flip_exposures(image_true) -> HdrFlipExposures | None:
     linear), or None where HDR-FLIP is not computed: a reference whose maximum is at most 1
     (:func:`is_hdr`), or whose median luminance is 0 (FLIP's stop exposure would be infinite).
 
-    FLIP computes it (``flip_evaluator.evaluate(image_true, image_true, "HDR")`` returns the range it
-    used in its parameters); nothing of it is recomputed here.
+    FLIP computes it: ``flip_evaluator.evaluate(image_true, image_true, "HDR")`` returns the range it
+    used in its parameters. It is asked for 2 exposures (its least), since only the range is read:
+    FLIP computes start and stop from the reference whatever the count, and the count it would pick
+    itself is its rule on them, ``max(2, ceil(stop - start))`` in float32 (``FLIP::evaluate`` in
+    NVlabs/flip ``FLIP.h``), applied here to its start and stop.
     """
     image_true = _check_image(image_true, "image_true")
     if not is_hdr(image_true):
@@ -321,9 +472,9 @@ def hdr_flip_exposures(image_true) -> HdrFlipExposures | None:
         return None
     reference = _hdr_input(image_true)
     _, _, parameters = flip_evaluator.evaluate(reference, reference, "HDR", applyMagma=False,
-                                               computeMeanError=False)
-    return HdrFlipExposures(float(parameters["startExposure"]), float(parameters["stopExposure"]),
-                            int(parameters["numExposures"]))
+                                               computeMeanError=False, parameters={"numExposures": 2})
+    start, stop = np.float32(parameters["startExposure"]), np.float32(parameters["stopExposure"])
+    return HdrFlipExposures(float(start), float(stop), int(max(np.float32(2.0), np.ceil(stop - start))))
 
 
 def hdr_flip_map(image_true, image_test, exposures: HdrFlipExposures) -> np.ndarray:
@@ -379,13 +530,17 @@ def relmse(image_true, image_test, *, mask=None) -> float:
     identical images; NaN for an empty mask.
     """
     image_true, image_test, mask = _check_pair(image_true, image_test, mask)
-    true = image_true.astype(np.float64)
-    relative = (image_test - true) ** 2 / (true ** 2 + RELMSE_EPS)
+    relative = _relative_squared(_reference(image_true), image_test)
     if mask is not None:
         if not mask.any():
             return math.nan
         relative = relative[mask]
     return float(relative.mean())
+
+
+def _relative_squared(reference: _Reference, image_test: np.ndarray) -> np.ndarray:
+    """float64 [H, W, 3]: ``(test - true)^2 / (true^2 + RELMSE_EPS)``."""
+    return (image_test - reference.linear64) ** 2 / reference.relmse_denominator
 
 
 # ---------------------------------------------------------------------------- the EV error
@@ -499,12 +654,15 @@ def score_and_flip_map(image_true, image_test, *, mask, display: Display | None 
         FLIP's error map (:func:`flip_map`, LDR), for error images.
     """
     image_true, image_test, mask = _check_pair(image_true, image_test, mask)
-    full_ssim = ssim_map(image_true, image_test, display=display)
-    error = flip_map(image_true, image_test, display=display)
+    _check_ssim_size(image_true.shape)
+    # the reference's own arrays, once per reference; the test image's scored values, once
+    reference = _reference(image_true)
+    shown, scored_test = reference.shown(display), to_display(image_test, display)
+    full_ssim = _ssim_full(shown, scored_test)
+    error = _flip_error(shown, scored_test)
     hdr_error = None if hdr_exposures is None else hdr_flip_map(image_true, image_test, hdr_exposures)
-    squared = (to_display(image_true, display).astype(np.float64) - to_display(image_test, display)) ** 2
-    true = image_true.astype(np.float64)
-    relative = (image_test - true) ** 2 / (true ** 2 + RELMSE_EPS)
+    squared = (shown.scored64 - scored_test) ** 2
+    relative = _relative_squared(reference, image_test)
 
     def _psnr(values):
         mse = float(values.mean())
@@ -517,7 +675,7 @@ def score_and_flip_map(image_true, image_test, *, mask, display: Display | None 
     scores = {"psnr": _psnr(squared), "ssim": _mean(full_ssim[_ssim_region(None, shape)]),
               "flip": _mean(error), "hdr_flip": math.nan if hdr_error is None else _mean(hdr_error),
               "relmse": _mean(relative),
-              "ev_error": _ev_error(_mean_luminance(image_true, None), _mean_luminance(image_test, None))}
+              "ev_error": _ev_error(reference.mean_luminance, _mean_luminance(image_test, None))}
     if mask is None or not mask.any():
         scores.update(nan_scores(masked_only=True))
         return scores, error
