@@ -17,6 +17,8 @@ All files are written atomically (:func:`envmap_core.files.write_atomic`).
 from __future__ import annotations
 
 import functools
+import io
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -88,7 +90,29 @@ def _format_vmax(vmax: float) -> str:
 
 
 def write_colorbar(path, *, kind: str, vmax: float = 1.0, width_px: int = 320) -> None:
-    """Write a horizontal colour bar for ``kind`` over [0, vmax] with its label and ticks (PNG or SVG)."""
+    """Write a horizontal colour bar for ``kind`` over [0, vmax] with its label and ticks (PNG or SVG).
+
+    A PNG is drawn once per kind, scale and width (:func:`_colorbar_png`; the report writes the same FLIP
+    bar for every scene), its bytes written again for the next; an SVG is drawn each time."""
+    _check_kind(kind)
+    if str(path).lower().endswith(".png"):
+        data = _colorbar_png(kind, float(vmax), width_px)
+        write_atomic(path, lambda temporary: Path(temporary).write_bytes(data))
+        return
+    figure = _colorbar_figure(kind, vmax, width_px)
+    write_atomic(path, lambda temporary: figure.savefig(temporary))
+
+
+@functools.lru_cache(maxsize=32)
+def _colorbar_png(kind: str, vmax: float, width_px: int) -> bytes:
+    """The PNG file of :func:`write_colorbar`, bytes."""
+    buffer = io.BytesIO()
+    _colorbar_figure(kind, vmax, width_px).savefig(buffer, format="png")
+    return buffer.getvalue()
+
+
+def _colorbar_figure(kind: str, vmax: float, width_px: int) -> Figure:
+    """The horizontal colour bar of ``kind`` over [0, vmax], with its label and ticks."""
     cmap_name, label = _check_kind(kind)
     figure = Figure(figsize=(width_px / 100, 0.62), dpi=100)
     axes = figure.add_axes((0.04, 0.62, 0.92, 0.3))
@@ -99,7 +123,7 @@ def write_colorbar(path, *, kind: str, vmax: float = 1.0, width_px: int = 320) -
     axes.set_xticks(ticks, [_format_vmax(t) for t in ticks], fontsize=7)
     axes.tick_params(axis="x", length=2, pad=1)
     figure.text(0.5, 0.02, label, ha="center", va="bottom", fontsize=7)
-    write_atomic(path, lambda temporary: figure.savefig(temporary))
+    return figure
 
 
 def write_figure(path, values, *, kind: str, vmax: float = 1.0, title: str = "") -> None:
