@@ -18,6 +18,7 @@ const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, alpha: fals
 renderer.toneMapping = THREE.NoToneMapping;
 renderer.outputColorSpace = THREE.LinearSRGBColorSpace;
 const pmrem = new THREE.PMREMGenerator(renderer);
+renderer.setOpaqueSort(fileOrder);
 const environments = new Map();   // key -> {cube, pmrem}
 const scenes = new Map();         // scene URL + technique -> THREE.Group (materials set for the technique)
 const loader = new GLTFLoader();
@@ -63,12 +64,34 @@ function setMaterials(root, job) {
     });
 }
 
+// The opaque meshes drawn in the glTF file's order. three's own order (painterSortStable) is by
+// material id, which GLTFLoader hands out as each material's textures finish loading: a race between
+// the fetches and image decodes, which decides the pixels on an edge two walls share (depth ties).
+// This is three's comparison with the material's glTF index in place of its id, and the mesh's
+// place in the scene graph in place of the object id (also handed out as loads finish); every mesh
+// drawn here is the glTF's (sceneFor tags it), three's ids stand in for any other.
+function fileOrder(a, b) {
+    const order = item => item.object.userData.envmapOrder ?? [item.material.id, item.id];
+    if (a.groupOrder !== b.groupOrder) return a.groupOrder - b.groupOrder;
+    if (a.renderOrder !== b.renderOrder) return a.renderOrder - b.renderOrder;
+    const [materialA, meshA] = order(a), [materialB, meshB] = order(b);
+    if (materialA !== materialB) return materialA - materialB;
+    if (a.materialVariant !== b.materialVariant) return a.materialVariant - b.materialVariant;
+    if (a.z !== b.z) return a.z - b.z;
+    return meshA - meshB;
+}
+
 async function sceneFor(job) {
     const key = `${job.scene} ${job.technique}`;
     if (!scenes.has(key)) {
         const root = new THREE.Group();
         if (job.scene) {
             const gltf = await loader.loadAsync(job.scene);
+            let place = 0;
+            gltf.scene.traverse(node => {
+                const index = node.isMesh ? gltf.parser.associations.get(node.material)?.materials : undefined;
+                if (index !== undefined) node.userData.envmapOrder = [index, place++];
+            });
             root.add(gltf.scene);
         }
         setMaterials(root, job);
