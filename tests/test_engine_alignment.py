@@ -195,3 +195,21 @@ def test05_a_mirrored_export_fails_the_glass_alignment(matched_glass, corrupted_
     corrupted_export(_mirror_x)
     masked = _inside_glass(matched_glass, method)
     assert masked < GLASS_DB, f"{method}: the mirrored export still scores {masked:.1f} dB inside"
+
+
+def test06_the_pages_reach_nothing_but_the_loopback_server():
+    """The engines' browser fetches from its own 127.0.0.1 server and from nothing else: the same server
+    named ``localhost`` and any outside host fail to resolve (Chromium's host-resolver rules), and the
+    page's pixels reach the server by POST. Compared with the session's own server. Bugs caught: the
+    network restriction dropped (requests leave the machine), the readback route refusing a post."""
+    session = browser.session()
+    port = session.origin.rsplit(":", 1)[1]
+    fetch = ("async url => { try { const r = await fetch(url, {mode: 'no-cors'}); return r.type; }"
+             " catch (error) { return 'failed'; } }")
+    page = session.page("three")
+    assert page.evaluate(fetch, f"{session.origin}/web/three.html") == "basic"
+    for url in (f"http://localhost:{port}/web/three.html", "http://example.com/", "http://93.184.216.34/"):
+        assert page.evaluate(fetch, url) == "failed", url
+    posted = page.evaluate("async url => (await fetch(url, {method: 'POST', body: new Blob([new Float32Array(6)])})).status",
+                           f"{session.origin}/readback/test06")
+    assert posted == 204

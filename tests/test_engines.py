@@ -192,3 +192,17 @@ def test08_an_engine_that_cannot_run_here_is_left_out_in_one_line(tmp_path, cons
         assert "missing_engine" not in out.replace("engines unavailable (missing_engine)", "")
     finally:
         registry.unregister("missing_engine")
+
+
+def test09_a_pages_pixels_come_back_row_flipped_and_checked():
+    """The bytes a page posts (float32 RGBA rows bottom-up, as WebGL reads them) come back [H, W, 4], row 0
+    at the top, bit for bit; a post of the wrong size is refused in one line. Compared with numpy's own
+    layout of the same values. Bugs caught: rows left bottom-up, a channel order or dtype mix-up, a
+    short transfer accepted."""
+    from compare.engines import browser
+    rows_bottom_up = np.arange(3 * 2 * 4, dtype=np.float32).reshape(3, 2, 4) + 0.5
+    pixels = browser.decode_pixels(rows_bottom_up.tobytes(), 2, 3)
+    assert pixels.dtype == np.float32 and pixels.flags.c_contiguous
+    np.testing.assert_array_equal(pixels, rows_bottom_up[::-1])
+    with pytest.raises(browser.EngineError, match=r"posted 95 bytes, expected 24 float32 values"):
+        browser.decode_pixels(rows_bottom_up.tobytes()[:-1], 2, 3)

@@ -30,15 +30,34 @@ mirrored in x against it (three samples a ``CubeTexture`` with ``flipEnvMap = -1
 ``[mirror(-X), mirror(+X), mirror(+Y), mirror(-Y), mirror(+Z), mirror(-Z)]`` (mirror = columns
 reversed; :func:`three_faces`). Babylon's orientation: :func:`babylon_faces`.
 
-Timing: the frames run on whatever WebGL2 Chromium has; headless here that is SwiftShader, a CPU
-emulation of a GPU: ``timing["device"]`` says so (:data:`envmap_core.methods.EMULATED_DEVICE`) and
-the report keeps such seconds out of its equal-time comparisons. The browser's start is paid once
-per process (``setup_s``); the first frame of a scene also loads it and compiles its shaders.
+Timing
+------
+The frames run on whatever WebGL2 Chromium has; headless here that is SwiftShader, a CPU emulation
+of a GPU: ``timing["device"]`` says so (:data:`envmap_core.methods.EMULATED_DEVICE`) and the report
+keeps such seconds out of its equal-time comparisons.
+
+- ``prepare`` (the case's ``prepare_s``): the scene exported (once per scene in a process) and the
+  environment's faces written in the engine's orientation as raw float32 (once per environment).
+- a frame (the seconds :func:`compare.engine.timing.time_frames` measures around it) is one
+  ``window.envmapRender(job)`` and what Python does with its pixels: on the page, the scene's load
+  the first time the page meets it (three: the glTF per scene and technique, the faces fetched,
+  uploaded and PMREM-filtered once per environment; Babylon: a world per scene, technique and
+  environment, its faces fetched, uploaded and prefiltered), the render into the float target, the
+  float readback (``readPixels``, where SwiftShader runs the queued GL work, shader compilation
+  included) and the pixels POSTed as raw bytes to the loopback server; in Python, the rows flipped
+  and the ``ss x ss`` blocks averaged. So the cold frame holds the load, the compilation and (three's
+  probe) the capture; a warm frame the render, the readback and the transfer.
+- the first frame of a process also starts the browser (its ``setup_s``, paid once) and the first
+  frame on each page opens it (the engine's modules loaded).
+
+A frame's own stages are in its ``timing`` dict (the case's ``timing["engine"]``, the last warm
+frame's): ``setup_s``, ``call_s`` (the page call, the transfer included), ``page_load_s``,
+``page_capture_s`` (three's probe), ``page_render_s`` (render and readback), ``page_post_s`` (the
+transfer), ``downsample_s``, ``device``, ``renderer``.
 """
 
 from __future__ import annotations
 
-import base64
 import hashlib
 import math
 import time
@@ -50,6 +69,7 @@ import numpy as np
 
 from envmap_core.camera import camera_frame, downsample
 from envmap_core.cubemap import CubeMap
+from envmap_core.files import write_atomic
 from envmap_core.methods import Method, Param
 from envmap_core.scene import Glass, Mirror, Scene
 
@@ -130,19 +150,23 @@ def material_job(scene: Scene) -> dict[str, dict[str, Any]]:
 
 @dataclass(frozen=True)
 class _Prepared:
-    """What an engine method's ``prepare`` made: the exported scene and its environment, encoded once."""
+    """What an engine method's ``prepare`` made: the exported scene and its environment's faces in the
+    engine's orientation, written once as raw float32 RGBA (``faces``, the page fetches it)."""
     exported: Exported
     key: str              # the environment's identity (the page keeps one texture per key)
-    faces: str            # base64 float32 RGBA faces in the engine's orientation
+    faces: Path           # float32 [6, N, N, 4] in the engine's orientation, raw little-endian bytes
     face_size: int
 
 
-def _prepare_for(orient):
+def _prepare_for(page: str, orient):
     def prepare(renderer, params) -> _Prepared:
         exported = export_scene(renderer.scene, export_root())
-        faces = orient(exported.cubemap)
-        key = hashlib.sha1(faces.tobytes()).hexdigest()[:16]
-        return _Prepared(exported, key, base64.b64encode(faces.tobytes()).decode("ascii"), exported.cubemap.face_size)
+        data = orient(exported.cubemap).astype("<f4").tobytes()
+        key = hashlib.sha1(data).hexdigest()[:16]
+        path = exported.folder / f"{page}_faces_{key}.f32"      # named by its content: written once
+        if not path.is_file():
+            write_atomic(path, lambda temporary: Path(temporary).write_bytes(data))
+        return _Prepared(exported, key, path, exported.cubemap.face_size)
     return prepare
 
 
@@ -154,20 +178,17 @@ def _frame_for(page: str, technique: str):
         camera = camera_job(scene, ss)
         env = scene.environment
         job = {"technique": technique, "width": camera["width"], "height": camera["height"], "camera": camera,
-               "environment": {"key": state.key, "size": state.face_size},
+               "environment": {"key": state.key, "size": state.face_size, "url": session.scene_url(state.faces)},
                "scene": session.scene_url(state.exported.gltf), "materials": material_job(scene),
                "params": dict(params), "box": {"center": [float(c) for c in env.center],
                                                "half_size": float(env.half_size), "kind": env.kind}}
-        if not session.call(page, "envmapHas", job):      # the faces travel once per page and environment
-            job["environment"]["faces"] = state.faces
         mark = time.perf_counter()
-        out = session.call(page, "envmapRender", job)
+        rgba, out = session.render(page, job, camera["width"], camera["height"])
         call = time.perf_counter() - mark
         mark = time.perf_counter()
-        rgba = browser.decode_pixels(out, camera["width"], camera["height"])
         image = downsample(rgba[..., :3], ss)
         timing = {"setup_s": setup, "call_s": call, **{f"page_{k}": v for k, v in out["timing"].items()},
-                  "decode_s": time.perf_counter() - mark, "device": session.device(page),
+                  "downsample_s": time.perf_counter() - mark, "device": session.device(page),
                   "renderer": session.renderer(page)}
         return image, None, timing
     return frame
@@ -183,7 +204,7 @@ def _engine(page: str, technique: str, materials: tuple[str, ...], description: 
     engine, orient = _PAGES[page]
     return Method(name=f"{page}_{technique}", family="web engines",
                   description=f"{engine}: {description}, headless Chromium", materials=materials,
-                  params=tuple(params), needs=frozenset(needs), prepare=_prepare_for(orient),
+                  params=tuple(params), needs=frozenset(needs), prepare=_prepare_for(page, orient),
                   frame=_frame_for(page, technique), unavailable=browser.unavailable, unsupported=unsupported)
 
 

@@ -4,7 +4,7 @@
 // job.box: {kind, center, half_size}. A right-handed scene (scene.useRightHandedSystem, glTF's and
 // ours), no image processing (no tone mapping, no gamma: linear values), rendered into a float
 // RenderTargetTexture the size of the job's image and read back as floats.
-import { decodeFloats, encodeFloats, since, objectOf, glRenderer } from "./common.js";
+import { fetchFloats, postFloats, since, objectOf, glRenderer } from "./common.js";
 
 const B = window.BABYLON;
 const canvas = document.createElement("canvas");
@@ -27,7 +27,6 @@ function cubeTexture(scene, size, floats, mode, mipmaps = true) {
 async function world(job) {
     const key = `${job.scene} ${job.technique} ${job.environment.key}`;
     if (worlds.has(key)) return worlds.get(key);
-    if (!job.environment.faces) throw new Error(`environment ${job.environment.key} is not loaded and the job has no faces`);
     const scene = new B.Scene(engine);
     scene.useRightHandedSystem = true;
     // linear output: image processing "by a post process" that never runs (so no tone mapping, no
@@ -40,7 +39,7 @@ async function world(job) {
     processing.contrast = 1;
     scene.clearColor = new B.Color4(0, 0, 0, 1);
     scene.skipFrustumClipping = true;
-    const floats = decodeFloats(job.environment.faces);
+    const floats = await fetchFloats(job.environment.url);
     const size = job.environment.size;
     const env = cubeTexture(scene, size, floats, B.Texture.CUBIC_MODE);
     if (job.technique === "local" && job.box.kind === "box") {
@@ -116,7 +115,6 @@ function setMaterial(mesh, job, scene, env, floats, size) {
     }
 }
 
-window.envmapHas = job => worlds.has(`${job.scene} ${job.technique} ${job.environment.key}`);
 window.envmapRender = async job => {
     const timing = {};
     let start = performance.now();
@@ -141,9 +139,9 @@ window.envmapRender = async job => {
     const pixels = await w.target.readPixels(0, 0, null, true);
     timing.render_s = since(start);
     start = performance.now();
-    const rgba = await encodeFloats(new Float32Array(pixels.buffer, pixels.byteOffset, job.width * job.height * 4));
-    timing.encode_s = since(start);
-    return { width: job.width, height: job.height, rgba, timing };
+    await postFloats(job.readback, new Float32Array(pixels.buffer, pixels.byteOffset, job.width * job.height * 4));
+    timing.post_s = since(start);
+    return { width: job.width, height: job.height, timing };
 };
 
 window.envmapInfo = { renderer: glRenderer(engine._gl), babylon: B.Engine.Version };

@@ -1,21 +1,16 @@
-// What both engine pages share: decoding the job's environment, encoding the pixels, timing.
+// What both engine pages share: fetching the job's environment, posting the pixels, timing.
 
-/** Float32Array of a base64 string (little-endian float32 values). */
-export function decodeFloats(text) {
-    const bytes = Uint8Array.from(atob(text), c => c.charCodeAt(0));
-    return new Float32Array(bytes.buffer);
+/** Float32Array of the raw little-endian float32 file at url (the environment's faces). */
+export async function fetchFloats(url) {
+    const response = await fetch(url);
+    if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
+    return new Float32Array(await response.arrayBuffer());
 }
 
-/** base64 of a Float32Array's bytes (through a Blob: fast for megabytes). */
-export async function encodeFloats(floats) {
-    const blob = new Blob([floats.buffer]);
-    const url = await new Promise((resolve, reject) => {
-        const reader = new FileReader();
-        reader.onload = () => resolve(reader.result);
-        reader.onerror = () => reject(reader.error);
-        reader.readAsDataURL(blob);
-    });
-    return url.slice(url.indexOf(",") + 1);
+/** POST a Float32Array's bytes to url (the job's readback URL), raw, as a Blob (a typed array body is slower). */
+export async function postFloats(url, floats) {
+    const response = await fetch(url, { method: "POST", body: new Blob([floats]) });
+    if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
 }
 
 /** Seconds since an earlier now(). */

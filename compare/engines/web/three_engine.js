@@ -2,15 +2,14 @@
 //
 // job: {technique: "background" | "standard" | "probe" | "transmission", width, height,
 //       camera: {origin, target, up, fov_y, near, far} (degrees, world units),
-//       environment: {key, size, faces (base64 float32 RGBA, 6 faces in three's order; only when
-//                     window.envmapHas(key) is false)},
+//       environment: {key, size, url (raw float32 RGBA, 6 faces in three's order; fetched once per key)},
 //       scene: URL of the exported glTF or null, materials: {object name: {kind, roughness, ior, thickness}},
-//       params: {probe_size}}
-// returns {width, height, rgba: base64 float32 RGBA rows bottom-up, timing: {...}}.
+//       params: {probe_size}, readback: URL}
+// POSTs the pixels to job.readback (raw float32 RGBA rows bottom-up) and returns {width, height, timing: {...}}.
 // The frame renders with no tone mapping into a FloatType target (linear values).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
-import { decodeFloats, encodeFloats, since, objectOf, glRenderer } from "./common.js";
+import { fetchFloats, postFloats, since, objectOf, glRenderer } from "./common.js";
 
 const canvas = document.createElement("canvas");
 canvas.width = canvas.height = 1;
@@ -42,11 +41,10 @@ function cubeTexture(size, floats) {
     return cube;
 }
 
-function environment(job) {
+async function environment(job) {
     const env = job.environment;
     if (!environments.has(env.key)) {
-        if (!env.faces) throw new Error(`environment ${env.key} is not loaded and the job has no faces`);
-        const cube = cubeTexture(env.size, decodeFloats(env.faces));
+        const cube = cubeTexture(env.size, await fetchFloats(env.url));
         environments.set(env.key, { cube, pmrem: pmrem.fromCubemap(cube).texture });
     }
     return environments.get(env.key);
@@ -128,11 +126,10 @@ function captureProbes(scene, root, size) {
 }
 
 let target = null;
-window.envmapHas = job => environments.has(job.environment.key);
 window.envmapRender = async job => {
     const timing = {};
     let start = performance.now();
-    const env = environment(job);
+    const env = await environment(job);
     const root = await sceneFor(job);
     timing.load_s = since(start);
     start = performance.now();
@@ -162,9 +159,9 @@ window.envmapRender = async job => {
     scene.remove(root);
     timing.render_s = since(start);
     start = performance.now();
-    const rgba = await encodeFloats(pixels);
-    timing.encode_s = since(start);
-    return { width: job.width, height: job.height, rgba, timing };
+    await postFloats(job.readback, pixels);
+    timing.post_s = since(start);
+    return { width: job.width, height: job.height, timing };
 };
 
 window.envmapInfo = { renderer: glRenderer(renderer.getContext()), three: THREE.REVISION };
