@@ -2,15 +2,14 @@
 //
 // job: {technique: "background" | "standard" | "probe" | "transmission", width, height,
 //       camera: {origin, target, up, fov_y, near, far} (degrees, world units),
-//       environment: {key, size, faces (base64 float32 RGBA, 6 faces in three's order; only when
-//                     window.envmapHas(key) is false)},
+//       environment: {key, size, url (raw float32 RGBA, 6 faces in three's order; fetched once per key)},
 //       scene: URL of the exported glTF or null, materials: {object name: {kind, roughness, ior, thickness}},
-//       params: {probe_size}}
-// returns {width, height, rgba: base64 float32 RGBA rows bottom-up, timing: {...}}.
+//       params: {probe_size}, readback: URL}
+// POSTs the pixels to job.readback (raw float32 RGBA rows bottom-up) and returns {width, height, timing: {...}}.
 // The frame renders with no tone mapping into a FloatType target (linear values).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
-import { decodeFloats, encodeFloats, since, objectOf, glRenderer } from "./common.js";
+import { fetchFloats, postFloats, since, objectOf, glRenderer } from "./common.js";
 
 const canvas = document.createElement("canvas");
 canvas.width = canvas.height = 1;
@@ -18,6 +17,7 @@ const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, alpha: fals
 renderer.toneMapping = THREE.NoToneMapping;
 renderer.outputColorSpace = THREE.LinearSRGBColorSpace;
 const pmrem = new THREE.PMREMGenerator(renderer);
+renderer.setOpaqueSort(fileOrder);
 const environments = new Map();   // key -> {cube, pmrem}
 const scenes = new Map();         // scene URL + technique -> THREE.Group (materials set for the technique)
 const loader = new GLTFLoader();
@@ -41,11 +41,10 @@ function cubeTexture(size, floats) {
     return cube;
 }
 
-function environment(job) {
+async function environment(job) {
     const env = job.environment;
     if (!environments.has(env.key)) {
-        if (!env.faces) throw new Error(`environment ${env.key} is not loaded and the job has no faces`);
-        const cube = cubeTexture(env.size, decodeFloats(env.faces));
+        const cube = cubeTexture(env.size, await fetchFloats(env.url));
         environments.set(env.key, { cube, pmrem: pmrem.fromCubemap(cube).texture });
     }
     return environments.get(env.key);
@@ -63,12 +62,34 @@ function setMaterials(root, job) {
     });
 }
 
+// The opaque meshes drawn in the glTF file's order. three's own order (painterSortStable) is by
+// material id, which GLTFLoader hands out as each material's textures finish loading: a race between
+// the fetches and image decodes, which decides the pixels on an edge two walls share (depth ties).
+// This is three's comparison with the material's glTF index in place of its id, and the mesh's
+// place in the scene graph in place of the object id (also handed out as loads finish); every mesh
+// drawn here is the glTF's (sceneFor tags it), three's ids stand in for any other.
+function fileOrder(a, b) {
+    const order = item => item.object.userData.envmapOrder ?? [item.material.id, item.id];
+    if (a.groupOrder !== b.groupOrder) return a.groupOrder - b.groupOrder;
+    if (a.renderOrder !== b.renderOrder) return a.renderOrder - b.renderOrder;
+    const [materialA, meshA] = order(a), [materialB, meshB] = order(b);
+    if (materialA !== materialB) return materialA - materialB;
+    if (a.materialVariant !== b.materialVariant) return a.materialVariant - b.materialVariant;
+    if (a.z !== b.z) return a.z - b.z;
+    return meshA - meshB;
+}
+
 async function sceneFor(job) {
     const key = `${job.scene} ${job.technique}`;
     if (!scenes.has(key)) {
         const root = new THREE.Group();
         if (job.scene) {
             const gltf = await loader.loadAsync(job.scene);
+            let place = 0;
+            gltf.scene.traverse(node => {
+                const index = node.isMesh ? gltf.parser.associations.get(node.material)?.materials : undefined;
+                if (index !== undefined) node.userData.envmapOrder = [index, place++];
+            });
             root.add(gltf.scene);
         }
         setMaterials(root, job);
@@ -105,11 +126,10 @@ function captureProbes(scene, root, size) {
 }
 
 let target = null;
-window.envmapHas = job => environments.has(job.environment.key);
 window.envmapRender = async job => {
     const timing = {};
     let start = performance.now();
-    const env = environment(job);
+    const env = await environment(job);
     const root = await sceneFor(job);
     timing.load_s = since(start);
     start = performance.now();
@@ -139,9 +159,9 @@ window.envmapRender = async job => {
     scene.remove(root);
     timing.render_s = since(start);
     start = performance.now();
-    const rgba = await encodeFloats(pixels);
-    timing.encode_s = since(start);
-    return { width: job.width, height: job.height, rgba, timing };
+    await postFloats(job.readback, pixels);
+    timing.post_s = since(start);
+    return { width: job.width, height: job.height, timing };
 };
 
 window.envmapInfo = { renderer: glRenderer(renderer.getContext()), three: THREE.REVISION };
