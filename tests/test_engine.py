@@ -330,7 +330,8 @@ def test10_method_parameters_on_the_command_line(tmp_path):
 def test11_a_timed_path_case_warms_one_pass_of_each_size_then_renders_once(tmp_path):
     """The warm-up renders one pass of each pass size the timed render uses (Mitsuba compiles per pass
     size), not the whole render: at 192 x 192 and 1024 spp, passes of 113 (4M samples // 192^2) and the
-    remainder 7, by hand; an untimed case renders once, with no warm-up. The pass sizes sum to the spp."""
+    remainder 7, by hand; an untimed case renders once, with no warm-up, and after every timed case.
+    The pass sizes sum to the spp."""
     from compare.truth.groundtruth import pass_counts
     assert pass_counts(192, 192, 1024) == (113,) * 9 + (7,) and sum(pass_counts(192, 192, 1024)) == 1024
     assert pass_counts(192, 192, 113) == (113,) and pass_counts(96, 96, 256) == (256,)
@@ -349,11 +350,13 @@ def test11_a_timed_path_case_warms_one_pass_of_each_size_then_renders_once(tmp_p
     assert scene.camera.resolution == (192, 192)
     ref = engine.GridReference(scene, 1)
     renderers = engine.Renderers(cubemap=None, reference=reference, path=path)
-    results = engine.run_cases([engine.PathCase("timed", scene, ref, 1024, 5),
-                                engine.PathCase("untimed", scene, ref, 16, 6, timed=False)], renderers=renderers)
+    results = engine.run_cases([engine.PathCase("untimed", scene, ref, 16, 6, timed=False),
+                                engine.PathCase("timed", scene, ref, 1024, 5)], renderers=renderers)
     assert all(r.ok for r in results), [r.error for r in results]
     assert sorted(calls) == sorted([(16, 6), (113, run.WARMUP_SEED), (7, run.WARMUP_SEED), (1024, 5)])
     assert calls.index((1024, 5)) > max(calls.index((113, run.WARMUP_SEED)), calls.index((7, run.WARMUP_SEED)))
+    # the timed case runs before the untimed one listed first: no untimed render warms what it times
+    assert calls.index((16, 6)) > calls.index((1024, 5))
 
 
 def _rough_scene(tmp_path):

@@ -15,10 +15,13 @@ Pipeline
    whose maximum exceeds 1 gets its HDR-FLIP exposure range here, from itself alone
    (``info["hdr_flip_exposures"]``, :func:`compare.scoring.metrics.hdr_flip_exposures`): every case
    scored against it uses that range, so no test image moves its own.
-2. Every untimed case runs, in parallel.
-3. Every timed case runs, on a parallel executor one at a time (:meth:`Executor.map` with
+2. Every timed case runs, on a parallel executor one at a time (:meth:`Executor.map` with
    ``exclusive=True``: nothing else of the run is running then), unless the run's timing policy is
    ``"shared"``; a result's ``timing["exclusive"]`` says which.
+3. Every untimed case runs, in parallel. After the timed ones, so that a timed case's cold frame
+   is not warmed by an untimed render of the same image (a glass scene's method against its
+   two-transmission truth renders the very frame the timed case times: before, an engine's page
+   already held the scene and drjit's kernels were already compiled when the timed case began).
 
 Each stage is measured in the parent and each task reports its own seconds by phase (a reference's
 render and its floor, a case's image and its scores) to the run's
@@ -333,12 +336,12 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
             ref_out[key] = outcome
             advance(f"reference {references[key].scene.name}")
 
-    # 2. untimed cases side by side, 3. timed cases alone (or side by side, marked)
+    # 2. timed cases alone (or side by side, marked), 3. untimed cases side by side
     results: dict[str, CaseResult] = {}
     parallel = executor.parallel
     reuse = case_cache and use_cache and renderers_given is None
     keys: dict[str, str] = {}
-    for timed in (False, True):
+    for timed in (True, False):
         batch = [c for c in cases if c.timed == timed]
         exclusive = timed and (timing == "exclusive" or not parallel)
         runnable, args = [], []
