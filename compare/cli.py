@@ -206,26 +206,39 @@ def build_parser() -> argparse.ArgumentParser:
     fit = _subcommand(commands, "fit", "fit a method's continuous inputs to a scene's truth by gradient descent "
                                        "and score it before and after",
                       "Fitted: box_projected and glossy_box, the proxy box (proxy_center, proxy_half_size; from "
-                      "--param, default the environment's box). Adam with a cosine schedule on the "
-                      "masked MSE of linear RGB against the scene's truth; the scores are the report's "
-                      "(psnr_masked, ...).\n\n"
+                      "--param, default the environment's box); refract_thin, its thickness. Adam with a cosine "
+                      "schedule on the masked MSE of linear RGB against the scene's truth; the scores are the "
+                      "report's (psnr_masked, ...). --texels fits the cube map's texels instead, the method's "
+                      "lookup fixed (constant_eye, per_pixel_eye, box_projected): conjugate gradients with a "
+                      "smoothness prior, scored from the scene's camera and from a held-out one orbited 8 "
+                      "degrees about its target (the texel ceiling).\n\n"
                       + _examples("fit scenes/room_offset.toml --method box_projected --param proxy_center=0.3,0,0 "
                                   "--quick",
                                   "fit scenes/room_furniture.toml --method box_projected --quick --steps 30 --json "
-                                  "--out fit/"))
+                                  "--out fit/",
+                                  "fit scenes/flat_mirror.toml --method per_pixel_eye --texels --quick"))
     fit.add_argument("scene", type=Path, help="the scene file (TOML)")
     fit.add_argument("--method", required=True, metavar="METHOD",
-                     help="the method to fit (box_projected, glossy_box), or package.module:attr")
+                     help="the method to fit (box_projected, glossy_box, refract_thin; with --texels "
+                          "constant_eye, per_pixel_eye, box_projected), or package.module:attr")
     fit.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                      help="a parameter of the method as configured, where the fit starts (repeatable), e.g. "
                           "--param proxy_center=0.3,0,0")
     _add_plugins(fit)
-    fit.add_argument("--steps", type=int, default=None, metavar="N", help="Adam steps (default 250; 0: score only)")
+    fit.add_argument("--steps", type=int, default=None, metavar="N",
+                     help="Adam steps (default 250; 0: score only); with --texels, conjugate-gradient iterations "
+                          "(default 20)")
     fit.add_argument("--rate", type=float, default=None, metavar="R",
                      help="the first learning rate, decayed along a cosine (default 0.06; "
                           "the centre's is R times the box's mean half size, in world units)")
+    fit.add_argument("--texels", action="store_true",
+                     help="fit the cube map's texels, the lookup fixed, and score them from a held-out camera "
+                          "too (the texel ceiling)")
+    fit.add_argument("--smoothness", type=float, default=None, metavar="W",
+                     help="with --texels: the weight of the smoothness prior on the map's correction (default 0.3)")
     fit.add_argument("--out", type=Path, default=None, metavar="DIR",
-                     help="write the fitted values and the scores before and after to DIR/fit.json")
+                     help="write the fitted values and the scores before and after to DIR/fit.json (--texels: "
+                          "DIR/texels.json and the fitted map, DIR/texels.exr)")
     fit.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")
     fit.add_argument("--quick", action="store_true", help="the report's quick settings (96 px, its reference grid); "
                                                           "else its full ones")
@@ -539,6 +552,10 @@ def _cmd_fit(args) -> int:
     (chosen,) = _chosen_methods([args.method], args.param, default_all=False)
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         raise InputError(f"fit: --out {args.out}: not a folder")
+    if args.texels:
+        return _fit_texels(args, chosen)
+    if args.smoothness is not None:
+        raise InputError("fit: --smoothness: only with --texels")
     options = {k: v for k, v in (("steps", args.steps), ("rate", args.rate)) if v is not None}
     result = fit_method(load_scene(args.scene), chosen, QUICK if args.quick else FULL, **options,
                         use_cache=not args.no_cache, cache_dir=_cache_dir(args))
@@ -551,6 +568,26 @@ def _cmd_fit(args) -> int:
     for error in failures:
         print(f"envmap-compare: fit: a case failed: {error}", file=sys.stderr)
     return 1 if failures else 0
+
+
+def _fit_texels(args, chosen) -> int:
+    import json
+    from envmap_core.scene import load_scene
+    from compare.engine.selection import FULL, QUICK
+    from compare.fit import fit_texels, format_texels, texel_document, write_texels
+    if args.rate is not None:
+        raise InputError("fit: --rate: not with --texels (conjugate gradients take no learning rate)")
+    options = {k: v for k, v in (("steps", args.steps), ("smoothness", args.smoothness)) if v is not None}
+    result = fit_texels(load_scene(args.scene), chosen, QUICK if args.quick else FULL, **options,
+                        use_cache=not args.no_cache, cache_dir=_cache_dir(args))
+    path = write_texels(result, args.out) if args.out is not None else None
+    if args.json:
+        print(json.dumps(texel_document(result), indent=2, allow_nan=False))
+    else:
+        print(format_texels(result) + (f"; wrote {path}" if path is not None else ""))
+    for error in result.errors:
+        print(f"envmap-compare: fit: a case failed: {error}", file=sys.stderr)
+    return 1 if result.errors else 0
 
 
 def _cmd_bench(args) -> int:

@@ -28,6 +28,7 @@ from envmap_core.scene import Scene
 
 from compare import engine, report
 from compare.engine import plans, timing
+from compare.fit import ceilings
 from compare.engine.executors import Executor
 from compare.engine.profile import Part, Recorder
 from compare.engine.progress import progress_bar
@@ -36,6 +37,7 @@ from compare.errors import InputError
 from compare.report import claims
 from compare.sweeps import sweep
 from compare.sweeps import page as sweep_report
+from compare.truth import cache as truth_cache
 
 __all__ = ["write_report", "run_sweeps", "SweepsOutcome"]
 
@@ -181,6 +183,24 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
             with recorder.timed("images and pages", [Part("sweep", s.name) for s in sweeps]):
                 sweep_report.write_sweep_report(sweep_results, out_dir / "sweeps", report_link="../index.html")
                 summaries = sweep_report.summaries(sweep_results)
+    ceiling_tables = _ceilings(loaded, settings, recorder, use_cache=use_cache, cache_dir=cache_dir,
+                               reuse_cases=reuse_cases, renderers=renderers)
     return report.write_pages(loaded, parts[0], out_dir, settings=settings, started=started,
                               executor=executor_info, sweeps=summaries,
-                              failed=list(_failed(parts)), notes=notes, recorder=recorder)
+                              failed=list(_failed(parts)), notes=notes, recorder=recorder, ceilings=ceiling_tables)
+
+
+def _ceilings(scenes, settings, recorder: Recorder, *, use_cache, cache_dir, reuse_cases, renderers) -> list[dict]:
+    """Each scene's ceilings (:func:`compare.fit.ceilings.scene_ceilings`), in this process, the stage ``fits``;
+    the fits kept by content where the cases are (``reuse_cases``). None with stand-in renderers: a fit
+    renders with the project's own."""
+    if renderers is not None:
+        return []
+    fit_cache = truth_cache.cache_dir(cache_dir) if use_cache and reuse_cases else None
+    tables = []
+    with recorder.stage("fits"):
+        for scene in scenes:
+            with recorder.timed("fits", [Part("scene", scene.name)]):
+                tables.append(ceilings.scene_ceilings(scene, settings, use_cache=use_cache, cache_dir=cache_dir,
+                                                      case_cache=reuse_cases, fit_cache=fit_cache))
+    return tables

@@ -10,7 +10,8 @@ What each test is checked against, sharing none of the code under test:
   differentiable renderer against the plain one;
 - the fit against the scene file: room_offset's room is centred at the origin, and a proxy moved
   0.3 units off comes back to it, scoring as the environment's own box does;
-- Adam against the analytic minimum of a quadratic.
+- Adam against the analytic minimum of a quadratic;
+- refract_thin's fitted thickness against the scene file: glass_slab's slab is 0.4 thick.
 """
 
 import json
@@ -22,7 +23,7 @@ import pytest
 
 from compare import cli
 from compare.engine.selection import QUICK
-from compare.fit import RATE, STEPS, fit_method
+from compare.fit import RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, fit_method
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable, to_device
@@ -226,6 +227,7 @@ def test08_the_help_states_the_fits_defaults():
     """``fit --help`` names the defaults the library uses (the help's numbers are a copy)."""
     text = " ".join(cli.build_parser()._subparsers._group_actions[0].choices["fit"].format_help().split())
     assert f"Adam steps (default {STEPS};" in text and f"(default {RATE};" in text
+    assert f"conjugate-gradient iterations (default {TEXEL_STEPS})" in text and f"(default {SMOOTHNESS:g})" in text
 
 
 def test09_adam_with_its_schedule_finds_a_quadratics_minimum():
@@ -253,3 +255,25 @@ def test10_grouped_second_moments_keep_a_flat_direction_still(rng):
         ends[groups] = x
     assert abs(ends[None][1]) > 0.1 and abs(ends[(0, 0)][1]) < 1e-2
     assert abs(ends[(0, 0)][0]) < 0.05
+
+
+def test11_refract_thins_thickness_comes_to_the_slabs(groundtruth_cache):
+    """glass_slab's slab is 0.4 thick (the scene file: scale[2] = 0.2, half the thickness); refract_thin (the
+    box model's slab behind the surface) starts at HDRP's 0.005 and its fitted thickness comes within 0.1 of
+    0.4, scoring better than it began. The plausible bug: the thickness not reaching the frame as the
+    prepared state's leaf (the fit would not move), or a gradient through the log of the wrong sign."""
+    scene = load_scene(SCENES / "glass_slab.toml")
+    result = fit_method(scene, registry.spec("refract_thin"), QUICK, steps=60, cache_dir=groundtruth_cache)
+    (thickness,) = result.after.values["thickness"]
+    assert abs(thickness - 2 * scene.objects[0].scale[2]) < 0.1, thickness
+    assert result.after.scores["psnr_masked"] > result.before.scores["psnr_masked"] + 0.5
+    assert result.default is None                   # configured at its default, 0.005
+
+
+def test12_an_input_the_image_ignores_stays(groundtruth_cache):
+    """glass_sphere's environment is distant: a slab's exit point moves the lookup of no ray at infinity, so
+    refract_thin's image does not depend on its thickness; the fit says so by leaving it, instead of
+    failing on a gradient that reaches nothing. The plausible bug: drjit's "does not depend" error."""
+    result = fit_method(load_scene(SCENES / "glass_sphere.toml"), registry.spec("refract_thin"), QUICK, steps=3,
+                        cache_dir=groundtruth_cache)
+    assert result.after.values["thickness"] == [0.005]

@@ -23,6 +23,7 @@ Phases (:data:`PHASES`): a reference by its kind (:data:`REFERENCE_PHASES`), ``f
 reference's second render at twice its grid, its own error), ``path-tracing rungs``, ``cube-map
 frames`` (a renderer's set-up, the method's prepare, cold and warm frames), ``engine frames`` (an
 engine method's), ``cached cases`` (results read back from :mod:`compare.engine.case_cache`), ``metrics`` (the scores, the FLIP maps, a reference's HDR-FLIP range),
+``fits`` (the report's ceilings, :mod:`compare.fit.ceilings`: its fits and their own references and scores),
 ``images and pages`` (the report's images, error maps, charts and page), ``sweeps`` (all of a
 sweep's work, its own phases in :attr:`Profile.sweep_phases`) and ``other``.
 """
@@ -42,7 +43,7 @@ __all__ = ["PHASES", "REFERENCE_PHASES", "Part", "Profile", "Recorder", "referen
 REFERENCE_PHASES = {"grid reference": "grid", "pixel-integral reference": "pixel integral",
                     "path reference": "path"}
 PHASES = (*REFERENCE_PHASES, "floors", "path-tracing rungs", "cube-map frames", "engine frames", "cached cases",
-          "metrics", "images and pages", "sweeps", "other")
+          "metrics", "fits", "images and pages", "sweeps", "other")
 OTHER = "other"
 SWEEPS = "sweeps"
 WHOLE_REPORT = "whole report"      # the part of report-wide work (its summary chart and page, the time between stages)

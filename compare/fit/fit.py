@@ -32,10 +32,18 @@ Fittable inputs
     The proxy box (:mod:`envmap_core.methods.proxy`): ``x = (cx, cy, cz, ln hx, ln hy, ln hz)``,
     its centre (learning rate ``rate`` times the mean starting half size, world units) and its half
     sizes per axis (in log units, learning rate ``rate``: always positive, steps relative to the
-    size). A configured ``"environment"`` starts from the environment's box.
+    size). A configured ``"environment"`` starts from the environment's box. Rounded to
+    :data:`DIGITS` decimals.
+``refract_thin``
+    The pane's ``thickness`` (:mod:`envmap_core.methods.refraction`, the box model's slab): ``x =
+    (ln thickness,)``, learning rate :data:`THICKNESS_RATE` times ``rate`` (log units: the default 0.005
+    is a hundredth of a glass object's own thickness, several e-foldings away). Rounded to
+    :data:`SIGNIFICANT` significant digits.
 
-The fitted values are rounded to :data:`DIGITS` decimals before they are scored (the values the
-JSON gives, ``--param`` ready).
+The fitted values are rounded before they are scored (the values the JSON gives, ``--param``
+ready). ``distance_map``'s reference point is not fitted: it moves the probes, which its ``prepare``
+captures and reads back (a render per probe), so no gradient reaches it through the frame.
+The cube map's texels themselves, the lookup fixed, are :mod:`compare.fit.texels`' (the texel ceiling).
 """
 
 from __future__ import annotations
@@ -67,14 +75,17 @@ from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 
-__all__ = ["LOSS", "DIGITS", "FRESNEL", "STEPS", "RATE", "ProxyInputs", "FITTABLE", "fittable", "FitPoint",
-           "FitResult", "fit_method", "fit_document", "format_fit", "write_fit"]
+__all__ = ["LOSS", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE", "THICKNESS_RATE", "ProxyInputs",
+           "ThicknessInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
+           "fit_document", "format_fit", "write_fit"]
 
 LOSS = "masked MSE of linear RGB (the reference's object mask)"
 DIGITS = 5          # decimals of the fitted values (world units)
+SIGNIFICANT = 5     # significant digits of a fitted thickness
 FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted and scored
 STEPS = 250         # Adam steps
 RATE = 0.06         # Adam's first learning rate (per parameter: see the module docstring)
+THICKNESS_RATE = 4.0    # a log thickness's learning rate, in units of RATE
 
 
 # ---------------------------------------------------------------------------- fittable inputs
@@ -125,13 +136,53 @@ class ProxyInputs:
         return np.concatenate([np.full(3, rate * scale), np.full(3, rate)])
 
 
+@dataclass(frozen=True)
+class ThicknessInputs:
+    """A two-interface model's ``thickness`` as the fit's vector ``x``, float64 [1]: ``(ln thickness,)``
+    (world units). Its methods' interface is :class:`ProxyInputs`'."""
+    names: tuple[str, ...] = ("thickness",)
+    groups: tuple[int, ...] = (0,)
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured thickness (which must be given: > 0)."""
+        thickness = float(method.param_dict()["thickness"])
+        if thickness <= 0:
+            raise MethodError(f"thickness: the fit starts from a given thickness (> 0), got {thickness!r}")
+        return np.array([math.log(thickness)])
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The thickness at ``x``, rounded to :data:`SIGNIFICANT` significant digits."""
+        return {"thickness": [float(f"{math.exp(float(x[0])):.{SIGNIFICANT}g}")]}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameter's value at ``x`` (rounded, or ``exact``: as the fit renders it)."""
+        value = math.exp(float(x[0])) if exact else self.values(x)["thickness"][0]
+        return {"thickness": repr(float(value))}
+
+    def leaves(self, state) -> tuple:
+        """The device array of the method's prepared state that ``x`` sets: the given thickness."""
+        thickness = getattr(state, "thickness", None)
+        if thickness is None:
+            raise TypeError("the method's prepared state holds no given thickness")
+        return (thickness,)
+
+    def gradient(self, x: np.ndarray, grads) -> np.ndarray:
+        """d loss / d x (the chain rule through ``t = exp(ln t)``)."""
+        return np.array([float(np.asarray(np.array(grads[0]), np.float64).reshape(-1)[0]) * math.exp(float(x[0]))])
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """The first learning rate of the log thickness: :data:`THICKNESS_RATE` times ``rate``."""
+        return np.array([THICKNESS_RATE * rate])
+
+
 PROXY = ProxyInputs()
+THICKNESS = ThicknessInputs()
 
 #: The methods the fit knows the inputs of.
-FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY}
+FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS}
 
 
-def fittable(method: MethodSpec) -> ProxyInputs:
+def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs:
     """The fittable inputs of ``method``; InputError for a method the fit does not know."""
     if method.name not in FITTABLE:
         raise InputError(f"fit: --method {method.name}: no fittable inputs (the fit knows "
@@ -178,6 +229,14 @@ class FitResult:
 
 # ---------------------------------------------------------------------------- the fit
 
+def fit_case(scene: Scene, method: MethodSpec, settings: ReportSettings):
+    """The untimed case of ``method`` on ``scene`` (already resized) at ``settings`` with the fitted Fresnel
+    mode (:data:`FRESNEL`, or None for a scene without glass), as the report plans it
+    (:func:`compare.engine.plans.method_cases`); None where the method does not render the scene."""
+    scored = dataclasses.replace(settings, methods=(method,), frames=0)
+    return next((c for c in plans.method_cases([scene], scored) if c.fresnel in (None, FRESNEL)), None)
+
+
 def _check_options(steps, rate) -> None:
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise InputError(f"fit: --steps: expected an integer >= 0, got {steps!r}")
@@ -192,7 +251,7 @@ def _device_truth(truth: np.ndarray, mask: np.ndarray):
     return B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))), B.Float(mask.reshape(-1).astype(np.float32))
 
 
-def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.ndarray, mask: np.ndarray,
+def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs, truth: np.ndarray, mask: np.ndarray,
              ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
     """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, the loss at each step)."""
     x = inputs.start(method, scene)
@@ -209,7 +268,7 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.nd
             dr.enable_grad(*leaves)
             image, _ = renderer.render_arrays(current, ss=ss, fresnel=FRESNEL)
             loss = dr.sum(weight * dr.squared_norm(image - truth_dr)) / count
-            dr.backward(loss)
+            dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)    # an input the image ignores
             gradient = inputs.gradient(x, [dr.grad(leaf) for leaf in leaves])
             dr.disable_grad(*leaves)
             losses.append(float(dr.detach(loss)[0]))
@@ -222,7 +281,7 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.nd
 
 def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, steps: int = STEPS,
                rate: float = RATE, use_cache: bool = True, cache_dir: str | os.PathLike | None = None,
-               progress: Callable[[int, float], None] | None = None) -> FitResult:
+               case_cache: bool = False, progress: Callable[[int, float], None] | None = None) -> FitResult:
     """Fit ``method``'s inputs (:data:`FITTABLE`) on ``scene`` to its truth at ``settings``.
 
     Parameters
@@ -239,8 +298,8 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     rate : float
         The first learning rate (:meth:`ProxyInputs.rates`); the schedule decays it
         (:func:`compare.fit.adam.cosine_rate`).
-    use_cache, cache_dir
-        The ground-truth cache (:func:`compare.engine.run.run_cases`).
+    use_cache, cache_dir, case_cache
+        The ground-truth cache and the case cache (:func:`compare.engine.run.run_cases`).
     progress : callable, optional
         Called with (step, loss) after each step.
 
@@ -263,7 +322,7 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
         raise InputError(f"fit: {method.name}: {error}") from None
     started = time.perf_counter()
     scored = dataclasses.replace(settings, methods=(method,), frames=0)
-    (case,) = [c for c in plans.method_cases([scene], scored) if c.fresnel in (None, FRESNEL)] or [None]
+    case = fit_case(scene, method, settings)
     if case is None:
         raise InputError(f"fit: {method.name} does not render {scene.name}")
     truth, mask, info = render_reference(case.reference, use_cache=use_cache, cache_dir=cache_dir)
@@ -277,16 +336,20 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     specs = tuple(dict.fromkeys(spec for spec, _ in points.values()))
     cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs))
              if c.fresnel in (None, FRESNEL)]
-    results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir))}
+    results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir,
+                                                            case_cache=case_cache))}
     made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
             for name, (spec, values) in points.items()}
     fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss, "fresnel": FRESNEL,
                     "steps": steps, "rate": rate, "loss": LOSS,
-                    "optimizer": "adam (one second moment per group: the centre, the half sizes), cosine schedule "
-                                 "to 2% of the rate, the lowest loss's x"}
+                    "optimizer": "adam (one second moment per group: " + _GROUPS[inputs.names] + "), cosine "
+                                 "schedule to 2% of the rate, the lowest loss's x"}
     return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
                      {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
                      time.perf_counter() - started)
+
+
+_GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness"}
 
 
 # ---------------------------------------------------------------------------- output

@@ -11,7 +11,10 @@ when given (:func:`compare.sweeps.page.summaries`), are shown in the page's own 
 section, in ``metrics.json`` (key ``sweeps``) and in ``summary.md``; their own page is
 :func:`compare.sweeps.page.write_sweep_report`'s, in ``sweeps/``. Where the run's wall time went
 (:class:`compare.engine.profile.Profile`: by phase and by scene or sweep) is in the page's system
-section, in ``metrics.json`` (``system.profile``) and in ``summary.md``.
+section, in ``metrics.json`` (``system.profile``) and in ``summary.md``. The ceilings, when given
+(per scene, each method with fit inputs as configured, fitted and its texel ceiling:
+:func:`compare.fit.ceilings.scene_ceilings`), are the page's "Ceilings" table, ``metrics.json``'s
+``ceilings`` and a table in ``summary.md``.
 
 Layout of ``out_dir``::
 
@@ -243,7 +246,8 @@ def prepare_folder(out_dir: str | os.PathLike) -> Path:
 def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], out_dir: str | os.PathLike, *,
                 settings: ReportSettings, started: datetime.datetime, executor: dict[str, Any],
                 sweeps: Sequence[dict[str, Any]] = (), failed: Sequence[str] = (),
-                notes: Sequence[str] = (), recorder: Recorder | None = None) -> "ReportOutcome":
+                notes: Sequence[str] = (), recorder: Recorder | None = None,
+                ceilings: Sequence[dict[str, Any]] = ()) -> "ReportOutcome":
     """Write the report of ``scenes`` from the engine's ``results`` of :func:`compare.engine.plans.report_cases`.
 
     Per scene its images, error maps and charts; then the summary chart, ``index.html``,
@@ -251,6 +255,7 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
     (:func:`compare.sweeps.page.summaries`) shown in the page's "Stability sweeps" section;
     ``failed`` the one-line errors of every case of the run that failed (scenes' and sweeps');
     ``notes`` one-line remarks shown at the top (e.g. engines unavailable on this machine);
+    ``ceilings`` the scenes' ceiling tables (:func:`compare.fit.ceilings.scene_ceilings`, plain data);
     ``recorder`` the run's (:class:`compare.engine.profile.Recorder`; default: one started here, so
     the profile covers these pages alone), which gets this stage (``report pages``: each scene's images,
     error maps and charts for its scene, the rest report-wide) and gives the profile written: from its
@@ -280,7 +285,8 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
                 "seconds": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
                 "settings": settings.to_dict(), "scored_images": metrics.SCORED_IMAGES,
                 "system": system, "checks": checks,
-                "scenes": scene_entries, "sweeps": list(sweeps), "failed": list(failed), "notes": list(notes)}
+                "scenes": scene_entries, "sweeps": list(sweeps), "ceilings": list(ceilings),
+                "failed": list(failed), "notes": list(notes)}
     _write_text(out_dir / "metrics.json", json.dumps(pages.json_safe(document), indent=1, allow_nan=False) + "\n")
     _write_text(out_dir / "metrics.csv", table)
     _write_text(out_dir / "summary.md", _summary_markdown(document))
@@ -483,6 +489,7 @@ def _summary_markdown(document: dict) -> str:
                          f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} |{hdr} {_f(e['relmse_masked'], 4)} |{ev}")
         lines += ["", "Equal time (every image against the ladder's pixel-integral reference):", "",
                   charts.equal_time_markdown(r["equal_time"])]
+    lines += _ceilings_markdown(document.get("ceilings") or [])
     if document["sweeps"]:
         quick = " (quick runs: few points, small images)" if any(s["quick"] for s in document["sweeps"]) else ""
         lines += ["", "## Stability sweeps", "",
@@ -495,6 +502,52 @@ def _summary_markdown(document: dict) -> str:
                 lines.append(f"| {s['name']} | {line['label']} | {s['failure']} | {value} | {line['reading']} |")
         lines.append("")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- ceilings
+
+_CEILING_NOTE = ("as configured: the report's masked PSNR; fitted: its inputs fitted to the truth (Adam, few steps); "
+                 "texel ceiling: the cube map's texels fitted with the lookup fixed, scored from a camera the fit did "
+                 "not use (the scene's orbited about its target), at the quick settings, as configured -> fitted")
+
+
+def _ceiling_rows(ceilings: Sequence[dict]) -> list[dict[str, Any]]:
+    """One row per scene x method of the ceiling tables: its cells as text (``–`` where a part does not
+    apply, ``failed`` where it could not run)."""
+    rows = []
+    for table in ceilings:
+        for row in table["rows"]:
+            fit, texels = row["fit"], row["texels"]
+            if "error" in fit:
+                fitted, values = "failed", fit["error"]
+            else:
+                fitted = _f(fit["fitted"]) + (f" ({fit['fitted'] - fit['configured']:+.2f})"
+                                              if fit["fitted"] is not None and fit["configured"] is not None else "")
+                values = ", ".join(f"{name} {value}" for name, value in fit["fitted_params"].items())
+            if texels is None:
+                held, training = "–", ""
+            elif "error" in texels:
+                held, training = "failed", texels["error"]
+            else:
+                held = f"{_f(texels['held_out']['configured'])} → {_f(texels['held_out']['texels'])}"
+                training = (f"training view {_f(texels['training']['configured'])} → {_f(texels['training']['texels'])}"
+                            f"; {texels['width']} px, {texels['steps']} iterations")
+            rows.append({"scene": table["scene"], "label": row["label"],
+                         "configured": "failed" if "error" in fit else _f(fit["configured"]), "fitted": fitted,
+                         "values": values, "texels": held, "texels_training": training})
+    return rows
+
+
+def _ceilings_markdown(ceilings: Sequence[dict]) -> list[str]:
+    rows = _ceiling_rows(ceilings)
+    if not rows:
+        return []
+    lines = ["", "## Ceilings", "", f"Masked PSNR (dB). {_CEILING_NOTE}.", "",
+             "| scene | method | as configured | fitted | fitted inputs | texel ceiling, held-out view | training view |",
+             "|---|---|---:|---:|---|---:|---|"]
+    lines += [f"| {r['scene']} | {r['label']} | {r['configured']} | {r['fitted']} | {r['values']} | {r['texels']} "
+              f"| {r['texels_training']} |" for r in rows]
+    return lines + [""]
 
 
 # ---------------------------------------------------------------------------- HTML
@@ -513,6 +566,7 @@ def _html(document: dict) -> str:
         linear_scenes=linear_scenes,
         floor_margin=f"{metrics.FLOOR_MARGIN_DB:g}",
         data=json.dumps(pages.json_safe(viewer_data)).replace("</", "<\\/"), profile=_profile_rows(document["system"]["profile"]),
+        ceiling_rows=_ceiling_rows(document.get("ceilings") or []), ceiling_note=_CEILING_NOTE,
         executor_text=_executor_text(
             document["system"]["executor"]), metric_columns=(("psnr", 2), ("ssim", 4), ("flip", 4), ("hdr_flip", 4),
                                                              ("relmse", 4), ("ev_error", 3)),

@@ -226,10 +226,10 @@ def exit_ray(inputs: ShadingInputs, e_world, ior):
 
 
 def _thickness(inputs: ShadingInputs):
-    """B.Float: the ``thickness`` parameter, or each sample's object's (``object_thickness``)."""
-    given = float(inputs.params["thickness"])
-    if given > 0:
-        return dr.opaque(backend().Float, given)
+    """B.Float: the ``thickness`` parameter (uploaded by ``prepare``: ``state.thickness``), or each
+    sample's object's (``object_thickness``)."""
+    if inputs.state.thickness is not None:
+        return inputs.state.thickness
     return inputs.renderer.per_object(inputs.state.object_thickness, inputs.object_id, inputs.covered)
 
 
@@ -247,18 +247,24 @@ def _transmission(inputs: ShadingInputs, e_world, ior):
 
 
 class _State:
-    """What ``prepare`` made: the method's name, per-object thickness, per-vertex thickness."""
+    """What ``prepare`` made: the method's name, per-object thickness, per-vertex thickness, and the
+    ``thickness`` parameter where it is given (B.Float, one opaque lane; None: the object's). Inside
+    :func:`envmap_core.backend.differentiable` it is an AD array: a loss of the frame differentiates
+    back to it (``compare.fit``)."""
 
-    def __init__(self, method: str, object_thickness, vertex_thickness=None):
+    def __init__(self, method: str, object_thickness, vertex_thickness=None, thickness=None):
         self.method = method
         self.object_thickness = object_thickness
         self.vertex_thickness = vertex_thickness
+        self.thickness = thickness
 
 
 def _prepare_model(name: str):
     def prepare(renderer, params):
         B = backend()
-        return _State(name, B.Float(object_thickness(renderer.scene)))
+        given = float(params["thickness"])
+        return _State(name, B.Float(object_thickness(renderer.scene)),
+                      thickness=dr.opaque(B.Float, given) if given > 0 else None)
     return prepare
 
 
