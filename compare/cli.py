@@ -547,47 +547,34 @@ def _cmd_score(args) -> int:
 def _cmd_fit(args) -> int:
     import json
     from envmap_core.scene import load_scene
+    from compare import fit
     from compare.engine.selection import FULL, QUICK
-    from compare.fit import fit_document, fit_method, format_fit, write_fit
     (chosen,) = _chosen_methods([args.method], args.param, default_all=False)
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         raise InputError(f"fit: --out {args.out}: not a folder")
-    if args.texels:
-        return _fit_texels(args, chosen)
-    if args.smoothness is not None:
-        raise InputError("fit: --smoothness: only with --texels")
-    options = {k: v for k, v in (("steps", args.steps), ("rate", args.rate)) if v is not None}
-    result = fit_method(load_scene(args.scene), chosen, QUICK if args.quick else FULL, **options,
-                        use_cache=not args.no_cache, cache_dir=_cache_dir(args))
-    path = write_fit(result, args.out) if args.out is not None else None
-    if args.json:
-        print(json.dumps(fit_document(result), indent=2, allow_nan=False))
+    if args.texels:         # the texel ceiling
+        if args.rate is not None:
+            raise InputError("fit: --rate: not with --texels (conjugate gradients take no learning rate)")
+        run, document, line, write = fit.fit_texels, fit.texel_document, fit.format_texels, fit.write_texels
+        options = {"steps": args.steps, "smoothness": args.smoothness}
     else:
-        print(format_fit(result) + (f"; wrote {path}" if path is not None else ""))
-    failures = [point.error for point in (result.before, result.after, result.default) if point and point.error]
+        if args.smoothness is not None:
+            raise InputError("fit: --smoothness: only with --texels")
+        run, document, line, write = fit.fit_method, fit.fit_document, fit.format_fit, fit.write_fit
+        options = {"steps": args.steps, "rate": args.rate}
+    result = run(load_scene(args.scene), chosen, QUICK if args.quick else FULL,
+                 **{k: v for k, v in options.items() if v is not None},
+                 use_cache=not args.no_cache, cache_dir=_cache_dir(args))
+    path = write(result, args.out) if args.out is not None else None
+    if args.json:
+        print(json.dumps(document(result), indent=2, allow_nan=False))
+    else:
+        print(line(result) + (f"; wrote {path}" if path is not None else ""))
+    failures = list(result.errors) if args.texels else \
+        [point.error for point in (result.before, result.after, result.default) if point and point.error]
     for error in failures:
         print(f"envmap-compare: fit: a case failed: {error}", file=sys.stderr)
     return 1 if failures else 0
-
-
-def _fit_texels(args, chosen) -> int:
-    import json
-    from envmap_core.scene import load_scene
-    from compare.engine.selection import FULL, QUICK
-    from compare.fit import fit_texels, format_texels, texel_document, write_texels
-    if args.rate is not None:
-        raise InputError("fit: --rate: not with --texels (conjugate gradients take no learning rate)")
-    options = {k: v for k, v in (("steps", args.steps), ("smoothness", args.smoothness)) if v is not None}
-    result = fit_texels(load_scene(args.scene), chosen, QUICK if args.quick else FULL, **options,
-                        use_cache=not args.no_cache, cache_dir=_cache_dir(args))
-    path = write_texels(result, args.out) if args.out is not None else None
-    if args.json:
-        print(json.dumps(texel_document(result), indent=2, allow_nan=False))
-    else:
-        print(format_texels(result) + (f"; wrote {path}" if path is not None else ""))
-    for error in result.errors:
-        print(f"envmap-compare: fit: a case failed: {error}", file=sys.stderr)
-    return 1 if result.errors else 0
 
 
 def _cmd_bench(args) -> int:

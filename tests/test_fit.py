@@ -11,9 +11,11 @@ What each test is checked against, sharing none of the code under test:
 - the fit against the scene file: room_offset's room is centred at the origin, and a proxy moved
   0.3 units off comes back to it, scoring as the environment's own box does;
 - Adam against the analytic minimum of a quadratic;
-- refract_thin's fitted thickness against the scene file: glass_slab's slab is 0.4 thick.
+- refract_thin's fitted thickness against the scene file: glass_slab's slab is 0.4 thick;
+- the loss's weights against the display's clip worked by hand.
 """
 
+import dataclasses
 import json
 import math
 
@@ -22,8 +24,10 @@ import numpy as np
 import pytest
 
 from compare import cli
-from compare.engine.selection import QUICK
-from compare.fit import RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, fit_method
+from compare.engine import plans
+from compare.engine.run import run_cases
+from compare.engine.selection import QUICK, resized
+from compare.fit import DISPLAY_FLOOR, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable, to_device
@@ -32,7 +36,7 @@ from envmap_core.methods import MethodError
 from envmap_core.methods.lookups import box_radiance
 from envmap_core.methods.proxy import box_direction
 from envmap_core.render import Renderer
-from envmap_core.scene import load_scene
+from envmap_core.scene import Display, load_scene
 from small_scenes import make_scene
 
 from conftest import SCENES
@@ -277,3 +281,45 @@ def test12_an_input_the_image_ignores_stays(groundtruth_cache):
     result = fit_method(load_scene(SCENES / "glass_sphere.toml"), registry.spec("refract_thin"), QUICK, steps=3,
                         cache_dir=groundtruth_cache)
     assert result.after.values["thickness"] == [0.005]
+
+
+def test13_a_fit_descends_at_one_setting_and_is_scored_at_another(groundtruth_cache):
+    """room_offset's offset proxy fitted at the quick settings (the descent, 96 px) and scored at 128 px: the
+    centre comes back as it does at one setting, and the scores are those of the 128-px case (the before
+    point's is the configured method's at 128 px, scored by the case engine here). The plausible bug:
+    scores at the descent's width, or the descent's truth rendered at the scoring width."""
+    scene = load_scene(SCENES / "room_offset.toml")
+    configured = registry.spec("box_projected", {"proxy_center": "0.3,0,0"})
+    wide = dataclasses.replace(QUICK, width=128, quick=False)
+    result = fit_method(scene, configured, wide, steps=60, descent=QUICK, cache_dir=groundtruth_cache)
+    assert result.settings["width"] == 128 and result.settings["descent"] == {"width": 96, "ss": QUICK.ss}
+    assert np.linalg.norm(np.array(result.after.values["proxy_center"]) - scene.environment.center) < 0.1
+    scored_settings = dataclasses.replace(wide, methods=(configured,), frames=0)
+    (case,) = plans.method_cases([resized(scene, 128)], scored_settings)
+    (scored,) = run_cases([case], cache_dir=groundtruth_cache)
+    assert result.before.scores["psnr_masked"] == pytest.approx(scored.scores["psnr_masked"], abs=1e-9)
+
+
+def test14_a_fit_never_ends_below_its_configuration(groundtruth_cache):
+    """sphere_distant's environment is distant: box_projected's default proxy ("environment") is the lookup at
+    infinity, and the descent starts from the environment's box, which is not it; the configuration is a
+    candidate of its own, so the fit ends at it or below its loss, and here at it (53.9 dB, the sun's sky at
+    infinity, is what a box of half size 100 cannot beat). The plausible bug: the start taken for the
+    configuration (the fitted box scored 49.45 dB, below the method as configured)."""
+    configured = registry.spec("box_projected")
+    result = fit_method(load_scene(SCENES / "sphere_distant.toml"), configured, QUICK, steps=10,
+                        cache_dir=groundtruth_cache)
+    assert result.after.method == configured
+    assert result.after.scores["psnr_masked"] == result.before.scores["psnr_masked"]
+
+
+def test15_a_value_the_display_clips_hardly_counts():
+    """The loss's weights against the clip by hand: under the default display (linear clipped to [0, 1])
+    a value of 2 is white whatever the fit does there and weighs DISPLAY_FLOOR, one of 0.5 weighs 1; at
+    -2 EV the 2 is shown (0.5 after the exposure) and weighs 1; outside the mask, 0. The plausible bug: the
+    highlights of a sun ruling the fit (weights that ignore the display)."""
+    truth = np.array([[[0.5, 2.0, 0.0], [2.0, 2.0, 2.0]]], np.float32)
+    mask = np.array([[True, False]])
+    np.testing.assert_array_equal(display_weights(truth, mask), [[1.0, DISPLAY_FLOOR, 1.0], [0.0, 0.0, 0.0]])
+    darker = Display(exposure=-2.0)
+    np.testing.assert_array_equal(display_weights(truth, np.ones((1, 2), bool), darker), np.ones((2, 3)))

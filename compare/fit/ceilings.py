@@ -1,14 +1,17 @@
 """The report's ceilings: per scene, each method with fit inputs as configured, fitted, and its texel ceiling.
 
 For every method the report measures that has fittable inputs (:data:`compare.fit.fit.FITTABLE`) and
-renders the scene, a row: its masked PSNR as configured and with its inputs fitted
-(:func:`compare.fit.fit.fit_method`, :data:`REPORT_STEPS` Adam steps at the report's settings), and,
-for a method whose lookups read the environment's cube map itself
+renders the scene (a row of the report), a row: its masked PSNR as configured and with its inputs
+fitted (:func:`compare.fit.fit.fit_method`, :data:`REPORT_STEPS` Adam steps), both scored at the
+report's settings, and, for a method whose lookups read the environment's cube map itself
 (:data:`compare.fit.texels.TEXEL_METHODS`), its texel ceiling (:func:`compare.fit.texels.fit_texels`,
-:data:`~compare.fit.texels.TEXEL_STEPS` iterations) at the quick settings whatever the report's
-(:func:`texel_settings`: a conjugate-gradient iteration at the full settings renders 16 times the
-samples), scored from the training and the held-out camera. The fitted gain reads the configuration's
-share of a method's error; what stays above the texel ceiling's held-out score is the technique's.
+:data:`~compare.fit.texels.TEXEL_STEPS` iterations), scored from the training and the held-out camera.
+Every fit renders at the quick settings whatever the report's (:func:`quick_settings`): a step at the
+full settings renders 16 times the samples (measured on room_furniture: 0.6 s an Adam step of
+box_projected, 0.85 s of glossy_box, about 20 minutes for the report's fits), and the texel ceiling is
+scored there too (its held-out truths are renders of their own). The fitted gain reads the
+configuration's share of a method's error; what stays between the texel ceiling's held-out score and
+the truth is the representation's.
 
 Every fit is kept by content (:mod:`compare.fit.cache`): a rerun with nothing changed reads the
 documents back and fits nothing. The rows are plain data (``metrics.json``'s ``ceilings``).
@@ -31,14 +34,14 @@ from compare.fit import cache
 from compare.fit.fit import FITTABLE, RATE, fit_case, fit_document, fit_method
 from compare.fit.texels import HELD_OUT_DEG, SMOOTHNESS, TEXEL_METHODS, TEXEL_STEPS, fit_texels, texel_document
 
-__all__ = ["REPORT_STEPS", "texel_settings", "scene_ceilings"]
+__all__ = ["REPORT_STEPS", "quick_settings", "scene_ceilings"]
 
 #: Adam steps of the report's fits: few, so that the report stays quick (the ``fit`` command's are 250).
 REPORT_STEPS = {"full": 60, "quick": 20}
 
 
-def texel_settings(settings: ReportSettings) -> ReportSettings:
-    """The settings of the report's texel ceilings: the report's own when quick, else the quick width and
+def quick_settings(settings: ReportSettings) -> ReportSettings:
+    """The settings the report's fits render at: the report's own when quick, else the quick width and
     sub-pixel grid (:data:`compare.engine.selection.QUICK`) with the report's truth."""
     if settings.quick:
         return settings
@@ -65,19 +68,22 @@ def _cached(kind: str, scene: Scene, method: MethodSpec, settings: ReportSetting
 
 
 def _inputs_row(scene: Scene, method: MethodSpec, settings: ReportSettings, steps: int, options: dict) -> dict:
-    document, cached = _cached("inputs", scene, method, settings, {"steps": steps, "rate": RATE}, options["fit_cache"],
+    descent = quick_settings(settings)
+    fit_options = {"steps": steps, "rate": RATE, "descent": [descent.width, descent.ss]}
+    document, cached = _cached("inputs", scene, method, settings, fit_options, options["fit_cache"],
                                lambda: _inputs_document(scene, method, settings, steps, options))
     if "error" in document:
         return {"error": document["error"], "cached": cached}
     return {"configured": _psnr(document["before"]["scores"]), "fitted": _psnr(document["after"]["scores"]),
             "inputs": list(document["after"]["params"]), "fitted_params": document["after"]["params"],
-            "steps": steps, "seconds": document["seconds"], "cached": cached}
+            "steps": steps, "descent": document["settings"]["descent"], "seconds": document["seconds"], "cached": cached}
 
 
 def _inputs_document(scene, method, settings, steps, options) -> dict:
     try:
         result = fit_method(scene, method, settings, steps=steps, use_cache=options["use_cache"],
-                            cache_dir=options["cache_dir"], case_cache=options["case_cache"])
+                            cache_dir=options["cache_dir"], case_cache=options["case_cache"],
+                            descent=quick_settings(settings))
     except InputError as error:
         return {"error": str(error), "errors": [str(error)]}
     document = fit_document(result)
@@ -86,7 +92,7 @@ def _inputs_document(scene, method, settings, steps, options) -> dict:
 
 
 def _texels_row(scene: Scene, method: MethodSpec, settings: ReportSettings, options: dict) -> dict:
-    chosen = texel_settings(settings)
+    chosen = quick_settings(settings)
     texel_options = {"steps": TEXEL_STEPS, "smoothness": SMOOTHNESS, "degrees": HELD_OUT_DEG}
     document, cached = _cached("texels", resized(scene, chosen.width), method, chosen, texel_options,
                                options["fit_cache"], lambda: _texels_document(scene, method, chosen, options))

@@ -12,19 +12,29 @@ Pipeline
    with one second moment per group of parameters (the centre's three, the half sizes' three): a
    direction the image hardly constrains then moves little, where Adam's own per-parameter scaling
    gives it full-length steps of its noise. The fit's result is the ``x`` of the lowest loss it met,
-   the start's included: a fit never ends worse than it began.
+   the start's included, and the configuration's where the start is not it (a distant environment's
+   ``"environment"`` proxy is the lookup at infinity, the descent starts from its box): a fit never
+   ends worse than it began.
 3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
    scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
 
 The loss
 --------
 The mean squared error of *linear* RGB over the reference's object mask (the pixels ``psnr_masked``
-averages), the renderer's own output against the truth's. Not the display space the picture
-metrics score (clipped to [0, 1], tone-mapped, sRGB-encoded): that transform is
-:mod:`compare.scoring.display`'s, in numpy, and a second copy of it in drjit is a bug waiting for
-the first to change; and clipping stops the gradient wherever a value exceeds 1 (a sun, a bright
-window). On the shipped rooms (8-bit photographs, every value in [0, 1]) the two losses differ only
-by sRGB's weighting of dark errors; the scores before and after are the project's own.
+averages), the renderer's own output against the truth's, over the values the scene's display shows:
+a value where the display transform is flat at the truth (a highlight clipped white: a sun, a bright
+window) weighs :data:`DISPLAY_FLOOR` (:func:`display_weights`, a central difference of
+:mod:`compare.scoring.display`'s own transform in numpy). Not the display space the picture metrics
+score itself (clipped to [0, 1], tone-mapped, sRGB-encoded): a second copy of that transform in drjit
+is a bug waiting for the first to change, and clipping stops the gradient wherever a value exceeds 1.
+Unweighted, the highlights rule a fit whose scores never see them: glossy_box on rough_spheres (a sun
+in a distant sky) fell from 29.27 to 24.77 dB at the quick settings, 20 steps, its linear error lower
+(weighted, 28.15 dB: the linear loss still weighs the bright values a display shows more than sRGB
+does, and a fit's score may fall below its start's where the two disagree; weighting by the display's
+squared slope, the displayed error linearised, gave 25.62 dB there and lost elsewhere, glass_pane's
+box_projected 19.00 -> 17.11 dB). On the shipped rooms (8-bit photographs, every value in [0, 1]) every
+value is shown and the loss differs from the scores' only by sRGB's weighting of dark errors; the
+scores before and after are the project's own.
 
 Fittable inputs
 ---------------
@@ -74,12 +84,15 @@ from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
 from compare.fit.adam import adam_start, adam_step, cosine_rate
+from compare.scoring import display as display_transform
 
-__all__ = ["LOSS", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE", "THICKNESS_RATE", "ProxyInputs",
-           "ThicknessInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
+__all__ = ["LOSS", "DISPLAY_FLOOR", "display_weights", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE",
+           "THICKNESS_RATE", "ProxyInputs", "ThicknessInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
            "fit_document", "format_fit", "write_fit"]
 
-LOSS = "masked MSE of linear RGB (the reference's object mask)"
+LOSS = ("masked MSE of linear RGB (the reference's object mask) over the values the display shows (a value the "
+        "display transform clips at the truth weighs 1e-3)")
+DISPLAY_FLOOR = 1e-3    # the weight of a value the display does not show (clipped), of a shown one's
 DIGITS = 5          # decimals of the fitted values (world units)
 SIGNIFICANT = 5     # significant digits of a fitted thickness
 FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted and scored
@@ -244,16 +257,55 @@ def _check_options(steps, rate) -> None:
         raise InputError(f"fit: --rate: expected a positive finite number, got {rate!r}")
 
 
-def _device_truth(truth: np.ndarray, mask: np.ndarray):
-    """The truth (B.Array3f over the pixels, row-major) and the mask (B.Float 0/1) on the device."""
+def display_weights(truth: np.ndarray, mask: np.ndarray, display=None) -> np.ndarray:
+    """Each pixel value's weight in the fits' loss (:data:`LOSS`).
+
+    Parameters
+    ----------
+    truth : np.ndarray, float [H, W, 3]
+        Linear RGB.
+    mask : np.ndarray, bool [H, W]
+        The pixels the loss counts.
+    display : envmap_core.scene.Display, optional
+        The scene's display transform (:func:`compare.scoring.display.display_image`; None: its default).
+
+    Returns
+    -------
+    np.ndarray, float64 [H W, 3]
+        1 for a masked value the display shows (the displayed value's slope at the truth, a central
+        difference of the transform with step ``1e-3 + 1e-2 |t|``, above a millionth of the largest
+        slope), :data:`DISPLAY_FLOOR` where the transform is flat there (clipped), 0 outside the mask.
+    """
+    t = np.asarray(truth, np.float64).reshape(-1, 3)
+    step = 1e-3 + 1e-2 * np.abs(t)
+    slope = np.empty_like(t)
+    for k in range(3):
+        plus, minus = t.copy(), t.copy()
+        plus[:, k] += step[:, k]
+        minus[:, k] -= step[:, k]
+        shown = [display_transform.display_image(v[None], display)[0, :, k].astype(np.float64) for v in (plus, minus)]
+        slope[:, k] = (shown[0] - shown[1]) / (2 * step[:, k])
+    inside = np.asarray(mask, bool).reshape(-1)
+    weight = np.zeros_like(t)
+    if inside.any():
+        shows = np.abs(slope[inside]) > 1e-6 * float(np.abs(slope[inside]).max())
+        weight[inside] = np.where(shows, 1.0, DISPLAY_FLOOR)
+    return weight
+
+
+def _device_truth(truth: np.ndarray, weights: np.ndarray):
+    """The truth and the loss's weights (:func:`display_weights`), B.Array3f over the pixels, row-major."""
     B = backend()
     rgb = np.ascontiguousarray(truth.reshape(-1, 3).astype(np.float32))
-    return B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))), B.Float(mask.reshape(-1).astype(np.float32))
+    w = np.ascontiguousarray(np.asarray(weights).reshape(-1, 3).astype(np.float32))
+    return (B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))),
+            B.Array3f(*(B.Float(w[:, k].copy()) for k in range(3))))
 
 
-def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs, truth: np.ndarray, mask: np.ndarray,
-             ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
-    """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, the loss at each step)."""
+def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs, truth: np.ndarray,
+             mask: np.ndarray, ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
+    """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, None where that is the configuration
+    itself; the loss at each step)."""
     x = inputs.start(method, scene)
     rates, groups = inputs.rates(x, rate), inputs.groups
     state = adam_start(len(x))
@@ -261,13 +313,21 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessIn
     losses, best = [], (math.inf, x)
     with differentiable():
         renderer = Renderer(scene)
-        truth_dr, weight = _device_truth(truth, mask)
+        truth_dr, weight = _device_truth(truth, display_weights(truth, mask, scene.display))
+
+        def loss_of(spec):
+            image, _ = renderer.render_arrays(spec, ss=ss, fresnel=FRESNEL)
+            return dr.sum(dr.sum(weight * dr.square(image - truth_dr))) / count
+
+        if registry.spec(method, inputs.params(x, exact=True)) != method:
+            # the start is not the configuration (a distant environment's "environment" proxy is the lookup at
+            # infinity, the start its box): the configuration is a candidate of its own, met first
+            best = (float(dr.detach(loss_of(method))[0]), None)
         for step in range(steps):
             current = registry.spec(method, inputs.params(x, exact=True))
             leaves = inputs.leaves(renderer.prepared(current))
             dr.enable_grad(*leaves)
-            image, _ = renderer.render_arrays(current, ss=ss, fresnel=FRESNEL)
-            loss = dr.sum(weight * dr.squared_norm(image - truth_dr)) / count
+            loss = loss_of(current)
             dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)    # an input the image ignores
             gradient = inputs.gradient(x, [dr.grad(leaf) for leaf in leaves])
             dr.disable_grad(*leaves)
@@ -281,7 +341,8 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessIn
 
 def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, steps: int = STEPS,
                rate: float = RATE, use_cache: bool = True, cache_dir: str | os.PathLike | None = None,
-               case_cache: bool = False, progress: Callable[[int, float], None] | None = None) -> FitResult:
+               case_cache: bool = False, descent: ReportSettings | None = None,
+               progress: Callable[[int, float], None] | None = None) -> FitResult:
     """Fit ``method``'s inputs (:data:`FITTABLE`) on ``scene`` to its truth at ``settings``.
 
     Parameters
@@ -300,6 +361,9 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
         (:func:`compare.fit.adam.cosine_rate`).
     use_cache, cache_dir, case_cache
         The ground-truth cache and the case cache (:func:`compare.engine.run.run_cases`).
+    descent : ReportSettings, optional
+        The settings the descent renders at and fits to (default ``settings``; the report's full fits
+        descend at the quick width and grid, a sixteenth of the samples); the scores are at ``settings``.
     progress : callable, optional
         Called with (step, loss) after each step.
 
@@ -322,13 +386,15 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
         raise InputError(f"fit: {method.name}: {error}") from None
     started = time.perf_counter()
     scored = dataclasses.replace(settings, methods=(method,), frames=0)
-    case = fit_case(scene, method, settings)
+    descent = settings if descent is None else descent
+    fitted_scene = resized(scene, descent.width)
+    case = fit_case(fitted_scene, method, descent)
     if case is None:
         raise InputError(f"fit: {method.name} does not render {scene.name}")
     truth, mask, info = render_reference(case.reference, use_cache=use_cache, cache_dir=cache_dir)
     x0 = inputs.start(method, scene)
-    x, losses = _descend(scene, method, inputs, truth, mask, case.ss, steps, rate, progress)
-    fitted = registry.spec(method, inputs.params(x))
+    x, losses = _descend(fitted_scene, method, inputs, truth, mask, case.ss, steps, rate, progress)
+    fitted, x = (method, x0) if x is None else (registry.spec(method, inputs.params(x)), x)
     default = registry.spec(method.name, {k: v for k, v in method.param_dict().items() if k not in inputs.names})
     points = {"before": (method, x0), "after": (fitted, x), "default": (default, inputs.start(default, scene))}
     if default == method:
@@ -340,7 +406,8 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
                                                             case_cache=case_cache))}
     made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
             for name, (spec, values) in points.items()}
-    fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss, "fresnel": FRESNEL,
+    fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": settings.ss,
+                    "descent": {"width": fitted_scene.camera.resolution[0], "ss": case.ss}, "fresnel": FRESNEL,
                     "steps": steps, "rate": rate, "loss": LOSS,
                     "optimizer": "adam (one second moment per group: " + _GROUPS[inputs.names] + "), cosine "
                                  "schedule to 2% of the rate, the lowest loss's x"}

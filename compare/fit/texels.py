@@ -30,13 +30,22 @@ The fit
 -------
 With the lookup fixed each pixel is a fixed blend of texels (the bilinear weights of the directions
 its samples look up, times its material's weights), so the image is affine in the texels, ``A x + b``,
-and the loss, the masked squared error of linear RGB (:data:`compare.fit.fit.LOSS`) plus the prior
-below, is a quadratic. Conjugate gradients (Hestenes and Stiefel 1952) on its normal equations minimise
-it in the fewest renders: each iteration renders the search direction once and back-propagates it once
-(drjit's reverse mode through the renderer's own frame gives ``A^T W A p``), with no learning rate to
+and the loss plus the prior below is a quadratic. The loss is the proxy fit's (:data:`compare.fit.fit.LOSS`):
+the masked squared error of linear RGB over the values the scene's display shows, a value where the
+display transform is flat at the truth (a highlight clipped white) weighing
+:data:`~compare.fit.fit.DISPLAY_FLOOR` (:func:`compare.fit.fit.display_weights`). The texel fit sets
+every value the image shows, and plain linear MSE lets the highlights rule it: on
+sphere_distant (a sun in a distant sky, 53.9 dB as configured) a linear fit scored 30.5 dB on its own
+training view, chasing the reflection of a sun displayed white either way; over the shown values,
+58.7 dB. (Weighting each value by the square of the display's slope instead, the displayed image's
+squared error linearised at the truth, stalls on LDR scenes: flat_mirror per_pixel_eye, held-out,
+15.6 dB against 19.0 dB in 20 iterations, its weights spread over two decades.) Conjugate gradients
+(Hestenes and Stiefel 1952) on its normal equations minimise it in the fewest renders: each iteration
+renders the search direction once and back-propagates it once (drjit's reverse mode through the
+renderer's own frame gives ``A^T W A p``), with no learning rate to
 tune and a loss that only goes down (an Adam fit on a Monte-Carlo estimate, Mitsuba 3 issue #420,
 rises again after a few hundred iterations). The result is the map of the lowest loss met, the
-environment's own included (float32 rounding). The texels are not constrained to be positive: the
+environment's own included. The texels are not constrained to be positive: the
 ceiling is over every cube map, the physical ones among them (``negative_texels`` counts the others).
 
 The smoothness prior
@@ -49,8 +58,9 @@ squared error by the number of masked pixel values: the weight of one pair's squ
 against one pixel's squared error. A correction that must be smooth cannot paint single pixels into
 the map. The prior is on the correction, not the texels: a prior on the texels blurs the room's own
 detail (``box_projected`` on ``flat_mirror``, exact at 85.3 dB, fell to 30.9 dB under it), where the
-correction's is 0 at the start, so that the fit never ends worse than it began on the training view.
-The weight was chosen on the held-out scores of four cases at the quick settings, 20 iterations,
+correction's is 0 at the start, so that the fit never ends worse than it began (in its loss, on the
+training view).
+The weight was chosen on the held-out scores of four LDR cases at the quick settings, 20 iterations,
 weights 0.03 / 0.3 / 3 (the held-out view as configured in brackets): flat_mirror per_pixel_eye
 19.26 / 18.97 / 16.94 (14.29), teapot_mirror per_pixel_eye 13.29 / 13.96 / 14.32 (13.32),
 teapot_mirror box_projected 20.16 / 20.56 / 20.42 (20.03), room_furniture box_projected
@@ -97,11 +107,11 @@ from compare.engine import plans
 from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
-from compare.fit.fit import FRESNEL, LOSS, fit_case
+from compare.fit.fit import FRESNEL, LOSS, display_weights, fit_case
 
 __all__ = ["TEXEL_METHODS", "HELD_OUT_DEG", "MIN_HELD_OUT_COVERAGE", "SMOOTHNESS", "TEXEL_STEPS", "SOLVER",
-           "held_out_view", "texel_pairs", "padding_taps", "pad_faces_dr", "difference_energy", "TexelCeiling",
-           "solve_texels", "fit_texels", "texel_document", "format_texels", "write_texels"]
+           "held_out_view", "texel_pairs", "padding_taps",
+           "pad_faces_dr", "difference_energy", "TexelCeiling", "solve_texels", "fit_texels", "texel_document", "format_texels", "write_texels"]
 
 #: The methods whose every lookup reads the environment's cube map itself.
 TEXEL_METHODS = ("constant_eye", "per_pixel_eye", "box_projected")
@@ -284,7 +294,7 @@ def _host3(image) -> np.ndarray:
     return np.stack([np.array(image.x), np.array(image.y), np.array(image.z)], axis=-1).astype(np.float64)
 
 
-def solve_texels(scene: Scene, method: MethodSpec, faces: np.ndarray, truth: np.ndarray, mask: np.ndarray, *,
+def solve_texels(scene: Scene, method: MethodSpec, faces: np.ndarray, truth: np.ndarray, weights: np.ndarray, *,
                  ss: int, steps: int = TEXEL_STEPS, smoothness: float = SMOOTHNESS,
                  progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, list[float]]:
     """The texels of ``method`` on ``scene``'s camera fitted to ``truth`` (module docstring, *The fit*).
@@ -299,8 +309,9 @@ def solve_texels(scene: Scene, method: MethodSpec, faces: np.ndarray, truth: np.
         The map the fit starts from and whose correction the prior smooths (the environment's).
     truth : np.ndarray, float32 [H, W, 3]
         Linear RGB.
-    mask : np.ndarray, bool [H, W]
-        The pixels the loss counts.
+    weights : np.ndarray, float [H, W] or [H W, 3]
+        Each pixel value's weight in the loss (:func:`display_weights`; a bool mask: 1 on its pixels);
+        the loss is ``sum w (image - truth)^2`` over the number of weighted values.
     ss, steps, smoothness
         The sub-pixel grid, the conjugate-gradient iterations and the prior's weight.
     progress : callable, optional
@@ -317,8 +328,9 @@ def solve_texels(scene: Scene, method: MethodSpec, faces: np.ndarray, truth: np.
     weight = float(smoothness)
     n = shape[1]
     pairs = texel_pairs(n)
-    w = mask.reshape(-1, 1).astype(np.float64)
-    count = 3.0 * float(mask.sum())
+    w = np.asarray(weights, np.float64)
+    w = np.repeat(w.reshape(-1, 1), 3, axis=1) if w.size == truth.size // 3 else w.reshape(-1, 3)
+    count = float(np.count_nonzero(w))
     target = truth.reshape(-1, 3).astype(np.float64)
     with differentiable():
         B = backend()
@@ -426,8 +438,8 @@ def fit_texels(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     if environment.channels != 3:
         raise InputError(f"texels: {scene.name}: the environment has {environment.channels} channels, not RGB")
     _index_limit(environment.face_size)
-    x, losses = solve_texels(scene, method, environment.faces, truth, mask, ss=case.ss, steps=steps,
-                             smoothness=smoothness, progress=progress)
+    x, losses = solve_texels(scene, method, environment.faces, truth, display_weights(truth, mask, scene.display),
+                             ss=case.ss, steps=steps, smoothness=smoothness, progress=progress)
     faces = x.astype(np.float32)
     fitted = CubeMap(faces)
 

@@ -506,9 +506,10 @@ def _summary_markdown(document: dict) -> str:
 
 # ---------------------------------------------------------------------------- ceilings
 
-_CEILING_NOTE = ("as configured: the report's masked PSNR; fitted: its inputs fitted to the truth (Adam, few steps); "
-                 "texel ceiling: the cube map's texels fitted with the lookup fixed, scored from a camera the fit did "
-                 "not use (the scene's orbited about its target), at the quick settings, as configured -> fitted")
+_CEILING_NOTE = ("as configured: the report's masked PSNR; fitted: its inputs fitted to the truth (Adam, a few steps "
+                 "rendered at the quick settings), scored as the report scores; texel ceiling: the cube map's texels "
+                 "fitted with the lookup fixed, scored from a camera the fit did not use (the scene's orbited about "
+                 "its target), at the quick settings, as configured → fitted")
 
 
 def _ceiling_rows(ceilings: Sequence[dict]) -> list[dict[str, Any]]:
