@@ -96,7 +96,7 @@ def test03_the_seam_term_reaches_the_neighbour_faces_edge_texel():
     source = 0 * n * n + 3 * n + 0
     values = np.zeros((6 * n * n, 3))
     values[source, 0] = 1.0
-    energy, half_gradient = difference_energy(values, texel_pairs(n))
+    energy, half_gradient = difference_energy(values, n)
     assert energy == pytest.approx(4.0)             # four neighbours, one unit apart each
     reached = [int(i) for i in np.flatnonzero(half_gradient[:, 0]) if i != source]
     assert np.all(half_gradient[:, 1:] == 0)

@@ -91,6 +91,7 @@ from typing import Any, Callable
 
 import drjit as dr
 import numpy as np
+from scipy import sparse
 
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable
@@ -220,15 +221,23 @@ def texel_pairs(face_size: int) -> np.ndarray:
     return pairs
 
 
-def difference_energy(values: np.ndarray, pairs: np.ndarray) -> tuple[float, np.ndarray]:
-    """``sum |v_a - v_b|^2`` over ``pairs`` (int [P, 2]) of ``values`` (float64 [T, C]) and ``D^T D v``,
-    half its gradient (float64 [T, C])."""
-    difference = values[pairs[:, 0]] - values[pairs[:, 1]]
-    half = np.empty_like(values)
-    for k in range(values.shape[1]):
-        half[:, k] = (np.bincount(pairs[:, 0], difference[:, k], len(values))
-                      - np.bincount(pairs[:, 1], difference[:, k], len(values)))
-    return float(np.sum(difference ** 2)), half
+@functools.cache
+def _laplacian(face_size: int) -> sparse.csr_matrix:
+    """``D^T D`` (float64 [T, T] sparse, T = 6 N^2), D the difference of each pair of :func:`texel_pairs`:
+    the graph Laplacian of the texels' neighbourhood."""
+    pairs = texel_pairs(face_size)
+    rows = np.arange(len(pairs))
+    difference = sparse.csr_matrix((np.r_[np.ones(len(pairs)), -np.ones(len(pairs))],
+                                    (np.r_[rows, rows], np.r_[pairs[:, 0], pairs[:, 1]])),
+                                   shape=(len(pairs), 6 * face_size * face_size))
+    return (difference.T @ difference).tocsr()
+
+
+def difference_energy(values: np.ndarray, face_size: int) -> tuple[float, np.ndarray]:
+    """``sum |v_a - v_b|^2`` over the pairs of :func:`texel_pairs` of ``values`` (float64 [6 N N, C], the
+    texels raveled over (face, row, column)) and ``D^T D v``, half its gradient (float64 [6 N N, C])."""
+    half = _laplacian(int(face_size)) @ values
+    return float(np.sum(values * half)), half
 
 
 class _FittedCubeMap:
@@ -327,7 +336,6 @@ def solve_texels(scene: Scene, method: MethodSpec, faces: np.ndarray, truth: np.
     x0 = np.asarray(faces, np.float64).reshape(-1, 3)
     weight = float(smoothness)
     n = shape[1]
-    pairs = texel_pairs(n)
     w = np.asarray(weights, np.float64)
     w = np.repeat(w.reshape(-1, 1), 3, axis=1) if w.size == truth.size // 3 else w.reshape(-1, 3)
     count = float(np.count_nonzero(w))
@@ -357,23 +365,24 @@ def solve_texels(scene: Scene, method: MethodSpec, faces: np.ndarray, truth: np.
         r = -gradient / count                          # minus half the loss's gradient (the correction is 0)
         p, rr = r.copy(), float(np.sum(r * r))
         losses = [float(np.sum(w * residual ** 2)) / count]
-        best = (losses[0], x.copy())
+        best, prior = (losses[0], x.copy()), 0.0          # the prior's energy at x (0: no correction yet)
         for step in range(steps):
             if rr <= 0.0:
                 break
             a_p, ata_p = frame(p, offset)
             a_p -= offset
-            energy, dtd_p = difference_energy(p, pairs)
+            energy, dtd_p = difference_energy(p, n)
             curvature = (float(np.sum(w * a_p ** 2)) + weight * energy) / count
             if not curvature > 0.0:
                 break
             alpha = rr / curvature
+            # the prior's energy of the correction x - x0 after the step, from D^T D p (no second product)
+            prior += 2 * alpha * float(np.sum((x - x0) * dtd_p)) + alpha * alpha * energy
             x += alpha * p
             residual += alpha * a_p
             r -= alpha * (ata_p + weight * dtd_p) / count
             rr, previous = float(np.sum(r * r)), rr
             p = r + (rr / previous) * p
-            prior, _ = difference_energy(x - x0, pairs)
             losses.append((float(np.sum(w * residual ** 2)) + weight * prior) / count)
             if losses[-1] < best[0]:
                 best = (losses[-1], x.copy())
