@@ -63,6 +63,7 @@ def test02_the_page_the_summary_and_the_profile_show_them(runs):
     (outcome, document), _ = runs
     page = html.unescape(outcome.index.read_text())
     assert 'id="ceilings"' in page and "texel ceiling (held-out view)" in page and 'href="#ceilings"' in page
+    assert "proxy_center " in page and "built-in method" not in page          # the fitted inputs' cell
     summary = (outcome.index.parent / "summary.md").read_text()
     assert "## Ceilings" in summary and "| ball | box_projected |" in summary
     profile = document["system"]["profile"]

@@ -14,7 +14,11 @@ configuration's share of a method's error; what stays between the texel ceiling'
 the truth is the representation's.
 
 Every fit is kept by content (:mod:`compare.fit.cache`): a rerun with nothing changed reads the
-documents back and fits nothing. The rows are plain data (``metrics.json``'s ``ceilings``).
+documents back and fits nothing. The rows are plain data (``metrics.json``'s ``ceilings``). Measured on
+2 shared cores over the 16 shipped scenes (32 rows, 16 texel ceilings), every truth already rendered:
+the quick report's fits 106 s, the full report's 203 s (its fitted points scored at 192 px, 4 x 4);
+nothing changed, 0 s. The first run also renders the held-out truths (the quick report's fits took
+191 s then, with a slower prior since replaced).
 """
 
 from __future__ import annotations

@@ -520,11 +520,11 @@ def _ceiling_rows(ceilings: Sequence[dict]) -> list[dict[str, Any]]:
         for row in table["rows"]:
             fit, texels = row["fit"], row["texels"]
             if "error" in fit:
-                fitted, values = "failed", fit["error"]
+                fitted, inputs = "failed", fit["error"]
             else:
                 fitted = _f(fit["fitted"]) + (f" ({fit['fitted'] - fit['configured']:+.2f})"
                                               if fit["fitted"] is not None and fit["configured"] is not None else "")
-                values = ", ".join(f"{name} {value}" for name, value in fit["fitted_params"].items())
+                inputs = ", ".join(f"{name} {value}" for name, value in fit["fitted_params"].items())
             if texels is None:
                 held, training = "–", ""
             elif "error" in texels:
@@ -535,7 +535,7 @@ def _ceiling_rows(ceilings: Sequence[dict]) -> list[dict[str, Any]]:
                             f"; {texels['width']} px, {texels['steps']} iterations")
             rows.append({"scene": table["scene"], "label": row["label"],
                          "configured": "failed" if "error" in fit else _f(fit["configured"]), "fitted": fitted,
-                         "values": values, "texels": held, "texels_training": training})
+                         "inputs": inputs, "texels": held, "texels_training": training})
     return rows
 
 
@@ -546,7 +546,7 @@ def _ceilings_markdown(ceilings: Sequence[dict]) -> list[str]:
     lines = ["", "## Ceilings", "", f"Masked PSNR (dB). {_CEILING_NOTE}.", "",
              "| scene | method | as configured | fitted | fitted inputs | texel ceiling, held-out view | training view |",
              "|---|---|---:|---:|---|---:|---|"]
-    lines += [f"| {r['scene']} | {r['label']} | {r['configured']} | {r['fitted']} | {r['values']} | {r['texels']} "
+    lines += [f"| {r['scene']} | {r['label']} | {r['configured']} | {r['fitted']} | {r['inputs']} | {r['texels']} "
               f"| {r['texels_training']} |" for r in rows]
     return lines + [""]
 
