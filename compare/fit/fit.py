@@ -12,22 +12,32 @@ Pipeline
    with one second moment per group of parameters (the centre's three, the half sizes' three): a
    direction the image hardly constrains then moves little, where Adam's own per-parameter scaling
    gives it full-length steps of its noise. The fit's result is the ``x`` of the lowest loss it met,
-   the start's included: a fit never ends worse than it began. The descent runs on one drjit thread
-   (:func:`_one_thread`): the backward pass accumulates gradients with atomic adds, in thread order,
-   so with two threads their last bits differed run to run and Adam's path with them (room_offset's
-   test fit ended at 35.6, 29.3 or 27.6 dB in three runs); on one thread it repeats bit for bit.
+   the start's included, and the configuration's where the start is not it (a distant environment's
+   ``"environment"`` proxy is the lookup at infinity, the descent starts from its box): a fit never
+   ends worse than it began. The descent runs on one drjit
+   thread (:func:`one_thread`): the backward pass accumulates gradients with atomic adds, in thread
+   order, so with two threads their last bits differed run to run and Adam's path with them
+   (room_offset's test fit ended at 35.6, 29.3 or 27.6 dB in three runs); on one thread it repeats.
 3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
    scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
 
 The loss
 --------
 The mean squared error of *linear* RGB over the reference's object mask (the pixels ``psnr_masked``
-averages), the renderer's own output against the truth's. Not the display space the picture
-metrics score (clipped to [0, 1], tone-mapped, sRGB-encoded): that transform is
-:mod:`compare.scoring.display`'s, in numpy, and a second copy of it in drjit is a bug waiting for
-the first to change; and clipping stops the gradient wherever a value exceeds 1 (a sun, a bright
-window). On the shipped rooms (8-bit photographs, every value in [0, 1]) the two losses differ only
-by sRGB's weighting of dark errors; the scores before and after are the project's own.
+averages), the renderer's own output against the truth's, over the values the scene's display shows:
+a value where the display transform is flat at the truth (a highlight clipped white: a sun, a bright
+window) weighs :data:`DISPLAY_FLOOR` (:func:`display_weights`, a central difference of
+:mod:`compare.scoring.display`'s own transform in numpy). Not the display space the picture metrics
+score itself (clipped to [0, 1], tone-mapped, sRGB-encoded): a second copy of that transform in drjit
+is a bug waiting for the first to change, and clipping stops the gradient wherever a value exceeds 1.
+Unweighted, the highlights rule a fit whose scores never see them: glossy_box on rough_spheres (a sun
+in a distant sky) fell from 29.27 to 24.77 dB at the quick settings, 20 steps, its linear error lower
+(weighted, 28.15 dB: the linear loss still weighs the bright values a display shows more than sRGB
+does, and a fit's score may fall below its start's where the two disagree; weighting by the display's
+squared slope, the displayed error linearised, gave 25.62 dB there and lost elsewhere, glass_pane's
+box_projected 19.00 -> 17.11 dB). On the shipped rooms (8-bit photographs, every value in [0, 1]) every
+value is shown and the loss differs from the scores' only by sRGB's weighting of dark errors; the
+scores before and after are the project's own.
 
 Fittable inputs
 ---------------
@@ -35,10 +45,18 @@ Fittable inputs
     The proxy box (:mod:`envmap_core.methods.proxy`): ``x = (cx, cy, cz, ln hx, ln hy, ln hz)``,
     its centre (learning rate ``rate`` times the mean starting half size, world units) and its half
     sizes per axis (in log units, learning rate ``rate``: always positive, steps relative to the
-    size). A configured ``"environment"`` starts from the environment's box.
+    size). A configured ``"environment"`` starts from the environment's box. Rounded to
+    :data:`DIGITS` decimals.
+``refract_thin``
+    The pane's ``thickness`` (:mod:`envmap_core.methods.refraction`, the box model's slab): ``x =
+    (ln thickness,)``, learning rate :data:`THICKNESS_RATE` times ``rate`` (log units: the default 0.005
+    is a hundredth of a glass object's own thickness, several e-foldings away). Rounded to
+    :data:`SIGNIFICANT` significant digits.
 
-The fitted values are rounded to :data:`DIGITS` decimals before they are scored (the values the
-JSON gives, ``--param`` ready).
+The fitted values are rounded before they are scored (the values the JSON gives, ``--param``
+ready). ``distance_map``'s reference point is not fitted: it moves the probes, which its ``prepare``
+captures and reads back (a render per probe), so no gradient reaches it through the frame.
+The cube map's texels themselves, the lookup fixed, are :mod:`compare.fit.texels`' (the texel ceiling).
 """
 
 from __future__ import annotations
@@ -70,15 +88,21 @@ from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
 from compare.fit.adam import adam_start, adam_step, cosine_rate
+from compare.scoring import display as display_transform
 
-__all__ = ["LOSS", "DIGITS", "FRESNEL", "STEPS", "RATE", "ProxyInputs", "FITTABLE", "fittable", "FitPoint",
-           "FitResult", "fit_method", "fit_document", "format_fit", "write_fit"]
+__all__ = ["one_thread", "LOSS", "DISPLAY_FLOOR", "display_weights", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE",
+           "THICKNESS_RATE", "ProxyInputs", "ThicknessInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
+           "fit_document", "format_fit", "write_fit"]
 
-LOSS = "masked MSE of linear RGB (the reference's object mask)"
+LOSS = ("masked MSE of linear RGB (the reference's object mask) over the values the display shows (a value the "
+        "display transform clips at the truth weighs 1e-3)")
+DISPLAY_FLOOR = 1e-3    # the weight of a value the display does not show (clipped), of a shown one's
 DIGITS = 5          # decimals of the fitted values (world units)
+SIGNIFICANT = 5     # significant digits of a fitted thickness
 FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted and scored
 STEPS = 250         # Adam steps
 RATE = 0.06         # Adam's first learning rate (per parameter: see the module docstring)
+THICKNESS_RATE = 4.0    # a log thickness's learning rate, in units of RATE
 
 
 # ---------------------------------------------------------------------------- fittable inputs
@@ -129,13 +153,53 @@ class ProxyInputs:
         return np.concatenate([np.full(3, rate * scale), np.full(3, rate)])
 
 
+@dataclass(frozen=True)
+class ThicknessInputs:
+    """A two-interface model's ``thickness`` as the fit's vector ``x``, float64 [1]: ``(ln thickness,)``
+    (world units). Its methods' interface is :class:`ProxyInputs`'."""
+    names: tuple[str, ...] = ("thickness",)
+    groups: tuple[int, ...] = (0,)
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured thickness (which must be given: > 0)."""
+        thickness = float(method.param_dict()["thickness"])
+        if thickness <= 0:
+            raise MethodError(f"thickness: the fit starts from a given thickness (> 0), got {thickness!r}")
+        return np.array([math.log(thickness)])
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The thickness at ``x``, rounded to :data:`SIGNIFICANT` significant digits."""
+        return {"thickness": [float(f"{math.exp(float(x[0])):.{SIGNIFICANT}g}")]}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameter's value at ``x`` (rounded, or ``exact``: as the fit renders it)."""
+        value = math.exp(float(x[0])) if exact else self.values(x)["thickness"][0]
+        return {"thickness": repr(float(value))}
+
+    def leaves(self, state) -> tuple:
+        """The device array of the method's prepared state that ``x`` sets: the given thickness."""
+        thickness = getattr(state, "thickness", None)
+        if thickness is None:
+            raise TypeError("the method's prepared state holds no given thickness")
+        return (thickness,)
+
+    def gradient(self, x: np.ndarray, grads) -> np.ndarray:
+        """d loss / d x (the chain rule through ``t = exp(ln t)``)."""
+        return np.array([float(np.asarray(np.array(grads[0]), np.float64).reshape(-1)[0]) * math.exp(float(x[0]))])
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """The first learning rate of the log thickness: :data:`THICKNESS_RATE` times ``rate``."""
+        return np.array([THICKNESS_RATE * rate])
+
+
 PROXY = ProxyInputs()
+THICKNESS = ThicknessInputs()
 
 #: The methods the fit knows the inputs of.
-FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY}
+FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS}
 
 
-def fittable(method: MethodSpec) -> ProxyInputs:
+def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs:
     """The fittable inputs of ``method``; InputError for a method the fit does not know."""
     if method.name not in FITTABLE:
         raise InputError(f"fit: --method {method.name}: no fittable inputs (the fit knows "
@@ -182,6 +246,14 @@ class FitResult:
 
 # ---------------------------------------------------------------------------- the fit
 
+def fit_case(scene: Scene, method: MethodSpec, settings: ReportSettings):
+    """The untimed case of ``method`` on ``scene`` (already resized) at ``settings`` with the fitted Fresnel
+    mode (:data:`FRESNEL`, or None for a scene without glass), as the report plans it
+    (:func:`compare.engine.plans.method_cases`); None where the method does not render the scene."""
+    scored = dataclasses.replace(settings, methods=(method,), frames=0)
+    return next((c for c in plans.method_cases([scene], scored) if c.fresnel in (None, FRESNEL)), None)
+
+
 def _check_options(steps, rate) -> None:
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise InputError(f"fit: --steps: expected an integer >= 0, got {steps!r}")
@@ -189,16 +261,55 @@ def _check_options(steps, rate) -> None:
         raise InputError(f"fit: --rate: expected a positive finite number, got {rate!r}")
 
 
-def _device_truth(truth: np.ndarray, mask: np.ndarray):
-    """The truth (B.Array3f over the pixels, row-major) and the mask (B.Float 0/1) on the device."""
+def display_weights(truth: np.ndarray, mask: np.ndarray, display=None) -> np.ndarray:
+    """Each pixel value's weight in the fits' loss (:data:`LOSS`).
+
+    Parameters
+    ----------
+    truth : np.ndarray, float [H, W, 3]
+        Linear RGB.
+    mask : np.ndarray, bool [H, W]
+        The pixels the loss counts.
+    display : envmap_core.scene.Display, optional
+        The scene's display transform (:func:`compare.scoring.display.display_image`; None: its default).
+
+    Returns
+    -------
+    np.ndarray, float64 [H W, 3]
+        1 for a masked value the display shows (the displayed value's slope at the truth, a central
+        difference of the transform with step ``1e-3 + 1e-2 |t|``, above a millionth of the largest
+        slope), :data:`DISPLAY_FLOOR` where the transform is flat there (clipped), 0 outside the mask.
+    """
+    t = np.asarray(truth, np.float64).reshape(-1, 3)
+    step = 1e-3 + 1e-2 * np.abs(t)
+    slope = np.empty_like(t)
+    for k in range(3):
+        plus, minus = t.copy(), t.copy()
+        plus[:, k] += step[:, k]
+        minus[:, k] -= step[:, k]
+        shown = [display_transform.display_image(v[None], display)[0, :, k].astype(np.float64) for v in (plus, minus)]
+        slope[:, k] = (shown[0] - shown[1]) / (2 * step[:, k])
+    inside = np.asarray(mask, bool).reshape(-1)
+    weight = np.zeros_like(t)
+    if inside.any():
+        shows = np.abs(slope[inside]) > 1e-6 * float(np.abs(slope[inside]).max())
+        weight[inside] = np.where(shows, 1.0, DISPLAY_FLOOR)
+    return weight
+
+
+def _device_truth(truth: np.ndarray, weights: np.ndarray):
+    """The truth and the loss's weights (:func:`display_weights`), B.Array3f over the pixels, row-major."""
     B = backend()
     rgb = np.ascontiguousarray(truth.reshape(-1, 3).astype(np.float32))
-    return B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))), B.Float(mask.reshape(-1).astype(np.float32))
+    w = np.ascontiguousarray(np.asarray(weights).reshape(-1, 3).astype(np.float32))
+    return (B.Array3f(*(B.Float(rgb[:, k].copy()) for k in range(3))),
+            B.Array3f(*(B.Float(w[:, k].copy()) for k in range(3))))
 
 
 @contextlib.contextmanager
-def _one_thread():
-    """drjit's LLVM backend on one thread inside the block (its thread count restored after)."""
+def one_thread():
+    """drjit's LLVM backend on one thread inside the block (its thread count restored after): a
+    backward pass then sums its gradients in one order, and a fit repeats bit for bit."""
     before = dr.thread_count()
     dr.set_thread_count(1)
     try:
@@ -207,24 +318,33 @@ def _one_thread():
         dr.set_thread_count(before)
 
 
-def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.ndarray, mask: np.ndarray,
-             ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
-    """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, the loss at each step)."""
+def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs, truth: np.ndarray,
+             mask: np.ndarray, ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
+    """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, None where that is the configuration
+    itself; the loss at each step)."""
     x = inputs.start(method, scene)
     rates, groups = inputs.rates(x, rate), inputs.groups
     state = adam_start(len(x))
     count = 3.0 * float(mask.sum())
     losses, best = [], (math.inf, x)
-    with differentiable(), _one_thread():
+    with differentiable(), one_thread():
         renderer = Renderer(scene)
-        truth_dr, weight = _device_truth(truth, mask)
+        truth_dr, weight = _device_truth(truth, display_weights(truth, mask, scene.display))
+
+        def loss_of(spec):
+            image, _ = renderer.render_arrays(spec, ss=ss, fresnel=FRESNEL)
+            return dr.sum(dr.sum(weight * dr.square(image - truth_dr))) / count
+
+        if registry.spec(method, inputs.params(x, exact=True)) != method:
+            # the start is not the configuration (a distant environment's "environment" proxy is the lookup at
+            # infinity, the start its box): the configuration is a candidate of its own, met first
+            best = (float(dr.detach(loss_of(method))[0]), None)
         for step in range(steps):
             current = registry.spec(method, inputs.params(x, exact=True))
             leaves = inputs.leaves(renderer.prepared(current))
             dr.enable_grad(*leaves)
-            image, _ = renderer.render_arrays(current, ss=ss, fresnel=FRESNEL)
-            loss = dr.sum(weight * dr.squared_norm(image - truth_dr)) / count
-            dr.backward(loss)
+            loss = loss_of(current)
+            dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)    # an input the image ignores
             gradient = inputs.gradient(x, [dr.grad(leaf) for leaf in leaves])
             dr.disable_grad(*leaves)
             losses.append(float(dr.detach(loss)[0]))
@@ -237,6 +357,7 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs, truth: np.nd
 
 def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, steps: int = STEPS,
                rate: float = RATE, use_cache: bool = True, cache_dir: str | os.PathLike | None = None,
+               case_cache: bool = False, descent: ReportSettings | None = None,
                progress: Callable[[int, float], None] | None = None) -> FitResult:
     """Fit ``method``'s inputs (:data:`FITTABLE`) on ``scene`` to its truth at ``settings``.
 
@@ -254,8 +375,11 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     rate : float
         The first learning rate (:meth:`ProxyInputs.rates`); the schedule decays it
         (:func:`compare.fit.adam.cosine_rate`).
-    use_cache, cache_dir
-        The ground-truth cache (:func:`compare.engine.run.run_cases`).
+    use_cache, cache_dir, case_cache
+        The ground-truth cache and the case cache (:func:`compare.engine.run.run_cases`).
+    descent : ReportSettings, optional
+        The settings the descent renders at and fits to (default ``settings``; the report's full fits
+        descend at the quick width and grid, a sixteenth of the samples); the scores are at ``settings``.
     progress : callable, optional
         Called with (step, loss) after each step.
 
@@ -278,13 +402,15 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
         raise InputError(f"fit: {method.name}: {error}") from None
     started = time.perf_counter()
     scored = dataclasses.replace(settings, methods=(method,), frames=0)
-    (case,) = [c for c in plans.method_cases([scene], scored) if c.fresnel in (None, FRESNEL)] or [None]
+    descent = settings if descent is None else descent
+    fitted_scene = resized(scene, descent.width)
+    case = fit_case(fitted_scene, method, descent)
     if case is None:
         raise InputError(f"fit: {method.name} does not render {scene.name}")
     truth, mask, info = render_reference(case.reference, use_cache=use_cache, cache_dir=cache_dir)
     x0 = inputs.start(method, scene)
-    x, losses = _descend(scene, method, inputs, truth, mask, case.ss, steps, rate, progress)
-    fitted = registry.spec(method, inputs.params(x))
+    x, losses = _descend(fitted_scene, method, inputs, truth, mask, case.ss, steps, rate, progress)
+    fitted, x = (method, x0) if x is None else (registry.spec(method, inputs.params(x)), x)
     default = registry.spec(method.name, {k: v for k, v in method.param_dict().items() if k not in inputs.names})
     points = {"before": (method, x0), "after": (fitted, x), "default": (default, inputs.start(default, scene))}
     if default == method:
@@ -292,16 +418,21 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     specs = tuple(dict.fromkeys(spec for spec, _ in points.values()))
     cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs))
              if c.fresnel in (None, FRESNEL)]
-    results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir))}
+    results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir,
+                                                            case_cache=case_cache))}
     made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
             for name, (spec, values) in points.items()}
-    fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss, "fresnel": FRESNEL,
+    fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": settings.ss,
+                    "descent": {"width": fitted_scene.camera.resolution[0], "ss": case.ss}, "fresnel": FRESNEL,
                     "steps": steps, "rate": rate, "loss": LOSS,
-                    "optimizer": "adam (one second moment per group: the centre, the half sizes), cosine schedule "
-                                 "to 2% of the rate, the lowest loss's x"}
+                    "optimizer": "adam (one second moment per group: " + _GROUPS[inputs.names] + "), cosine "
+                                 "schedule to 2% of the rate, the lowest loss's x"}
     return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
                      {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
                      time.perf_counter() - started)
+
+
+_GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness"}
 
 
 # ---------------------------------------------------------------------------- output
