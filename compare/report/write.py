@@ -421,9 +421,10 @@ _ms = pages.ms
 
 
 def _reference_text(info: dict) -> str:
-    """'deterministic ss 4', or 'path 2048 spp x 2 seeds'."""
+    """'deterministic ss 4', or 'path 1024 spp x 2 seeds (ldsampler)'."""
     if info["integrator"] == "path":
-        return f"path {info['spp']} spp x {len(info['seeds'])} seeds"
+        sampler = f" ({info['sampler']})" if info.get("sampler") else ""
+        return f"path {info['spp']} spp x {len(info['seeds'])} seeds{sampler}"
     return f"{info['integrator']} ss {info['ss']}"
 
 
