@@ -17,7 +17,7 @@ Exit codes
 1
     ``report`` and ``sweep``: some cases failed (rendering or scoring raised, twice); the rest is
     written and the failures are listed on stderr. ``report --strict``: also when a scene's claim
-    is false. ``check``: warnings only. ``fit``: a case scoring the method before or after failed.
+    is false or its two truths (Mitsuba, Cycles) disagree. ``check``: warnings only. ``fit``: a case scoring the method before or after failed.
 2
     Bad input or usage (one line on stderr); ``scene check``: a file is invalid; ``check``: a case
     is past its fail level, or a case failed to render.
@@ -292,7 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "shipped sweep when no SCENE is given, none otherwise)")
     report_sweeps.add_argument("--no-sweeps", action="store_true", help="leave the stability sweeps out")
     report.add_argument("--strict", action="store_true",
-                        help="exit 1 when a scene's claim ([[expect]] in its file) is false")
+                        help="exit 1 when a scene's claim ([[expect]] in its file) is false, or when Mitsuba's and "
+                             "Cycles' truths of a scene disagree by more than their floors allow")
     _add_run_options(report, quick="small resolution and a short ladder, for CI",
                      methods="default: every registered one; the report's sweeps keep their files' methods")
 
@@ -631,14 +632,17 @@ def _cmd_report(args) -> int:
     with _executor(args) as executor:
         outcome = study.write_report(scenes, args.out, settings=settings, use_cache=not args.no_cache,
                                       cache_dir=_cache_dir(args), sweep_paths=sweeps, executor=executor,
-                                      require_every_method=_in_ci(),
+                                      require_every_method=_in_ci(), require_cycles=_in_ci(),
                                       reuse_cases=not args.no_cache)   # all validated before rendering
     for line in outcome.failed:
         print(f"envmap-compare: failed: {line}", file=sys.stderr)
     for line in outcome.false_claims:
         print(f"envmap-compare: false claim: {line}", file=sys.stderr)
+    for line in outcome.flagged:
+        print(f"envmap-compare: flagged: {line}", file=sys.stderr)
     print(f"report: {outcome.index}" + (f" ({len(outcome.failed)} cases failed)" if outcome.failed else "")
-          + (f" ({len(outcome.false_claims)} claims false)" if outcome.false_claims else ""))
+          + (f" ({len(outcome.false_claims)} claims false)" if outcome.false_claims else "")
+          + (f" ({len(outcome.flagged)} scenes flagged: the two truths disagree)" if outcome.flagged else ""))
     if outcome.profile is not None:
         print(outcome.profile.line(), file=sys.stderr)
     return outcome.strict_exit_code() if args.strict else outcome.exit_code

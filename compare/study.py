@@ -34,10 +34,11 @@ from compare.engine.profile import Part, Recorder
 from compare.engine.progress import progress_bar
 from compare.engine.selection import FULL, ReportSettings, available_methods, load_scenes
 from compare.errors import InputError
-from compare.report import claims
+from compare.report import agreement, claims
 from compare.sweeps import sweep
 from compare.sweeps import page as sweep_report
 from compare.truth import cache as truth_cache
+from compare.truth import cycles
 
 __all__ = ["write_report", "run_sweeps", "SweepsOutcome"]
 
@@ -65,7 +66,9 @@ def _recorder(scenes, report_cases, sweeps, sweep_groups, started: float) -> Rec
     parts = {c.id: Part("scene", c.tag[1]) for c in report_cases}
     parts.update((c.id, Part("sweep", s.name)) for s, group in zip(sweeps, sweep_groups) for c in group)
     order = [Part("scene", s.name) for s in scenes] + [Part("sweep", s.name) for s in sweeps]
-    return Recorder(lambda case: parts.get(case.id), parts=order, started=started)
+    # the restricted agreement cases, planned after the first results, are for their scene (their tag's)
+    return Recorder(lambda case: parts.get(case.id) or (Part("scene", case.tag[1]) if case.tag[0] == plans.AGREEMENT
+                                                        else None), parts=order, started=started)
 
 
 def _failed(parts) -> tuple[str, ...]:
@@ -97,7 +100,8 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
                  executor: Executor | None = None,
                  renderers: engine.Renderers | None = None, progress: bool | None = None,
                  sweep_paths: Sequence[str | os.PathLike | sweep.Sweep] = (),
-                 require_every_method: bool = False, reuse_cases: bool = False) -> report.ReportOutcome:
+                 require_every_method: bool = False, reuse_cases: bool = False,
+                 require_cycles: bool = False) -> report.ReportOutcome:
     """Write the report of ``scenes`` (and ``sweep_paths``) into ``out_dir``.
 
     Parameters
@@ -135,6 +139,10 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
         nothing changed renders nothing, one after an edited scene renders that scene's cases. Their
         timings are those measured then (marked ``cached``). The ``report`` command sets it unless
         ``--no-cache``.
+    require_cycles : bool
+        With ``settings.cycles_spp``, a missing Blender (:func:`compare.truth.cycles.available`) stops
+        the run (InputError) instead of one line at the top of the page and no agreement lines (the
+        command line sets it in CI, ``CI=true``).
 
     Returns
     -------
@@ -161,6 +169,13 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     if notes and require_every_method:
         raise InputError(f"{notes[0]} (every method is required here)")
     settings = dataclasses.replace(settings, methods=kept)
+    notes = list(notes)
+    missing = cycles.available() if settings.cycles_spp else None
+    if missing is not None:
+        if require_cycles:
+            raise InputError(f"{missing} (the second truth is required here)")
+        notes.append(f"{missing}: the report goes on without the second truth (no Mitsuba-against-Cycles lines)")
+        settings = dataclasses.replace(settings, cycles_spp=None)
     loaded = load_scenes(scenes, settings.width)
     claims.check_method_names(loaded)      # a claim naming an unknown method stops here, before rendering
     sweeps = sweep.load_sweeps(sweep_paths)
@@ -170,6 +185,8 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
     started = datetime.datetime.now(datetime.timezone.utc)
     parts = _run(groups, executor=executor, renderers=renderers, use_cache=use_cache, cache_dir=cache_dir,
                  timing_policy=settings.timing, progress=progress, recorder=recorder, case_cache=reuse_cases)
+    agreements = _agreements(loaded, settings, parts, executor=executor, renderers=renderers, use_cache=use_cache,
+                             cache_dir=cache_dir, progress=progress, recorder=recorder)
     executor_info = {"kind": "serial", "workers": 1} if executor is None else executor.describe()
     if executor is not None:
         executor_info["peak_memory_bytes"] = executor.peak_memory()
@@ -187,7 +204,34 @@ def write_report(scenes: Sequence[str | os.PathLike | Scene], out_dir: str | os.
                                reuse_cases=reuse_cases, renderers=renderers)
     return report.write_pages(loaded, parts[0], out_dir, settings=settings, started=started,
                               executor=executor_info, sweeps=summaries,
-                              failed=list(_failed(parts)), notes=notes, recorder=recorder, ceilings=ceiling_tables)
+                              failed=list(_failed(parts)), notes=notes, recorder=recorder, ceilings=ceiling_tables,
+                              agreements=agreements)
+
+
+def _agreements(scenes, settings, parts, **run) -> dict[str, dict]:
+    """Each scene's agreement line (:func:`compare.report.agreement.scene_agreement`); a flagged scene's
+    restricted comparisons run here, in a second engine run (appended to the report's results, so that
+    their failures are listed with the rest), to name the cause. A scene the second truth does not
+    render gets ``skipped``: why."""
+    if not settings.cycles_spp:
+        return {}
+    results = [r for r in parts[0] if r.case.tag[0] == plans.AGREEMENT]
+    by_name = {scene.name: scene for scene in scenes}
+    restrictions = {name: plans.restrictions(by_name[name]) for name in agreement.flagged_scenes(results)}
+    extra = [plans.agreement_case(by_name[name], settings, r) for name, rs in restrictions.items() for r in rs]
+    if extra:
+        more = _run([extra], timing_policy=settings.timing, **run)[0]
+        parts[0] = list(parts[0]) + more
+        results += more
+    out = {}
+    for scene in scenes:
+        reason = cycles.unsupported(scene)
+        if reason is not None:
+            out[scene.name] = {"skipped": reason}
+            continue
+        out[scene.name] = agreement.scene_agreement([r for r in results if r.case.tag[1] == scene.name],
+                                                    restrictions.get(scene.name, ()))
+    return out
 
 
 def _ceilings(scenes, settings, recorder: Recorder, *, use_cache, cache_dir, reuse_cases, renderers) -> list[dict]:

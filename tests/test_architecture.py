@@ -7,7 +7,8 @@
   ======================  ==============================================================
   folder                  may import (besides ``envmap_core`` and ``compare.errors``)
   ======================  ==============================================================
-  ``compare/truth``       itself
+  ``compare/truth``       itself, and the glTF export (``compare/engines/gltf.py``, which reads
+                          envmap_core only): the Cycles truth renders the scene's export
   ``compare/scoring``     itself
   ``compare/engine``      itself, truth, scoring
   ``compare/report``      itself, engine, scoring, pages
@@ -45,6 +46,8 @@ ALLOWED = {
     "fit": {"fit", "engine", "scoring", "pages"},
 }
 ALWAYS = {"errors"}
+# single modules a folder may import beyond ALLOWED: leaves on envmap_core (test08 pins the export's)
+ALLOWED_MODULES = {"truth": {"compare.engines.gltf"}}
 
 
 def _imports(path: Path) -> tuple[set[str], list[tuple[int, str]]]:
@@ -94,6 +97,7 @@ def test02_each_folder_imports_only_the_folders_below_it(folder):
     assert files, f"compare/{folder} is missing"
     for path in files:
         names, _ = _imports(path)
+        names = {n for n in names if not any(n == m or n.startswith(m + ".") for m in ALLOWED_MODULES.get(folder, ()))}
         used = _compare_parts(names) - ALWAYS
         assert used <= ALLOWED[folder], f"{path.relative_to(REPO)} imports {sorted(used - ALLOWED[folder])}"
 

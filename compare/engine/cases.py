@@ -1,7 +1,7 @@
 """The engine's data: references, cases and results, each kind its own small frozen dataclass.
 
-References (``Reference`` = ``GridReference | PixelIntegral | PathReference``)
--------------------------------------------------------------------------------
+References (``Reference`` = ``GridReference | PixelIntegral | PathReference | CyclesReference``)
+-------------------------------------------------------------------------------------------------
 :class:`GridReference`
     Mitsuba's deterministic integrator on a fixed ``ss x ss`` sub-pixel grid (noise-free), with
     its own error optionally measured as its distance to the same integrator at twice the grid.
@@ -12,9 +12,12 @@ References (``Reference`` = ``GridReference | PixelIntegral | PathReference``)
 :class:`PathReference`
     Mitsuba's path tracer at ``spp`` per seed, the mean over ``seeds``, its own error from their
     spread: the truth of a scene the deterministic integrator cannot render (rough mirrors).
+:class:`CyclesReference`
+    The second truth: Blender's Cycles on the scene's glTF export (:mod:`compare.truth.cycles`) at
+    ``spp`` per seed, the mean over ``seeds``, its own error from their spread.
 
-Cases (``Case`` = ``MethodCase | PathCase | ImageCase``)
---------------------------------------------------------
+Cases (``Case`` = ``MethodCase | PathCase | ImageCase | AgreementCase``)
+------------------------------------------------------------------------
 :class:`MethodCase`
     A cube-map method with its parameters and Fresnel mode on ``ss x ss`` sub-pixels; timed
     with ``frames`` warm frames after a cold one, or untimed (``frames = 0``).
@@ -22,6 +25,8 @@ Cases (``Case`` = ``MethodCase | PathCase | ImageCase``)
     Mitsuba's path tracer at ``spp`` with ``seed``; timed (one render after a warm-up) or not.
 :class:`ImageCase`
     An image given as it is (another renderer's, at the scene's camera), scored only; never timed.
+:class:`AgreementCase`
+    Two truths of one scene: a Mitsuba reference scored against a :class:`CyclesReference`; never timed.
 
 Each type checks its fields when it is built (``ValueError`` naming the field), so a reference
 or case that means nothing cannot exist. The cases are built by :mod:`compare.engine.plans`
@@ -44,8 +49,8 @@ from compare.engine.timing import ENGINE_FRAMES, MIN_FRAMES
 from compare.errors import InputError
 from compare.truth import groundtruth
 
-__all__ = ["GridReference", "PixelIntegral", "PathReference", "Reference", "MethodCase", "PathCase", "ImageCase",
-           "Case", "CaseResult"]
+__all__ = ["GridReference", "PixelIntegral", "PathReference", "CyclesReference", "Reference", "MethodCase",
+           "PathCase", "ImageCase", "AgreementCase", "Case", "CaseResult"]
 
 GEOMETRIES = ("mesh", "analytic")
 
@@ -163,7 +168,33 @@ class PathReference:
         return (scene_digest(self.scene), "path", self.spp, self.seeds, self.mask_ss, self.sampler)
 
 
-Reference = Union[GridReference, PixelIntegral, PathReference]
+@dataclass(frozen=True)
+class CyclesReference:
+    """Blender's Cycles on ``scene`` (its glTF export, :mod:`compare.truth.cycles`) at ``spp`` samples
+    per pixel for each seed of ``seeds`` (at least two), their mean; their spread is its own error.
+    ``mask_ss``: the sub-pixel grid of the object mask the scores use (the cube-map renderer's
+    coverage), as :class:`PathReference`."""
+    scene: Scene
+    spp: int
+    seeds: tuple[int, ...]
+    mask_ss: int = 1
+    integrator: ClassVar[str] = "cycles"
+
+    def __post_init__(self):
+        object.__setattr__(self, "seeds", tuple(self.seeds))
+        if isinstance(self.spp, bool) or not isinstance(self.spp, int) or self.spp < 1:
+            raise ValueError(f"spp must be an integer >= 1, got {self.spp!r}")
+        _check_seeds(self.seeds, "seeds")
+        if any(seed < 0 for seed in self.seeds):
+            raise ValueError(f"seeds must be >= 0 (Cycles' seeds), got {list(self.seeds)}")
+        _check_ss(self.mask_ss, "mask_ss", largest=None)
+
+    @property
+    def key(self) -> tuple:
+        return (scene_digest(self.scene), "cycles", self.spp, self.seeds, self.mask_ss)
+
+
+Reference = Union[GridReference, PixelIntegral, PathReference, CyclesReference]
 
 
 # ---------------------------------------------------------------------------- cases
@@ -257,7 +288,29 @@ class ImageCase:
         object.__setattr__(self, "image", image)
 
 
-Case = Union[MethodCase, PathCase, ImageCase]
+@dataclass(frozen=True)
+class AgreementCase:
+    """Two truths of one scene: ``truth`` (a Mitsuba reference, rendered as every reference is) scored
+    as the image against ``reference`` (a :class:`CyclesReference`) on that reference's object mask;
+    never timed. ``flip_map`` and ``tag`` as :class:`MethodCase`."""
+    id: str
+    scene: Scene
+    reference: CyclesReference
+    truth: Reference
+    flip_map: bool = False
+    tag: Any = None
+    timed: ClassVar[bool] = False
+
+    def __post_init__(self):
+        if not isinstance(self.reference, CyclesReference):
+            raise ValueError(f"{self.id}: reference must be a CyclesReference, got {type(self.reference).__name__}")
+        if isinstance(self.truth, CyclesReference):
+            raise ValueError(f"{self.id}: truth must be a Mitsuba reference, got a CyclesReference")
+        if self.truth.scene.camera.resolution != self.reference.scene.camera.resolution:
+            raise ValueError(f"{self.id}: the two truths' cameras differ in resolution")
+
+
+Case = Union[MethodCase, PathCase, ImageCase, AgreementCase]
 
 
 # ---------------------------------------------------------------------------- results
@@ -283,6 +336,7 @@ class CaseResult:
     error : the one-line error of a case that failed twice, else None.
     attempts : how often it ran.
     cached : read back from the case cache (:mod:`compare.engine.case_cache`), not made in this run.
+    truth : an agreement case's other truth's info (the Mitsuba reference scored as its image), else {}.
     """
     case: Case
     image: np.ndarray | None = None
@@ -297,6 +351,7 @@ class CaseResult:
     attempts: int = 1
     reference_image: np.ndarray | None = None
     cached: bool = False
+    truth: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:

@@ -19,14 +19,16 @@ from envmap_core.methods import MethodSpec
 from envmap_core.scene import Scene
 
 from compare.engine import timing
-from compare.engine.cases import Case, GridReference, ImageCase, MethodCase, PathCase
+from compare.engine.cases import AgreementCase, Case, CyclesReference, GridReference, ImageCase, MethodCase, PathCase
 from compare.engine.selection import (FULL, QUICK, ReportSettings, pixel_reference, reference, scene_has_glass,
                                       method_variants, variant_slug)
+from compare.truth import cycles
 
-__all__ = ["TWO_TRANSMISSIONS", "report_cases", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
+__all__ = ["TWO_TRANSMISSIONS", "AGREEMENT", "report_cases", "agreement_case", "Restriction", "restrictions", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
            "check_cases"]
 
 TWO_TRANSMISSIONS = "two_transmissions"     # the second truth of glass scenes (compare.truth.groundtruth.PATHS)
+AGREEMENT = "agreement"                     # Mitsuba's truth against Cycles' (compare.truth.cycles)
 
 
 # ---------------------------------------------------------------------------- the report
@@ -37,8 +39,12 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[Case
     their own grid (with its floor), the ladder against :func:`pixel_reference`; for a scene with
     glass, every method variant also against the two-transmission truth (untimed).
 
+    With ``settings.cycles_spp``, every scene Cycles can render (:func:`compare.truth.cycles.unsupported`)
+    also gets its :func:`agreement_case`: the ladder's truth (the pixel integral, or a rough scene's
+    path-traced reference) against Cycles'.
+
     Tags: ``("method", scene name, method, fresnel)``, ``(TWO_TRANSMISSIONS, scene name, method,
-    fresnel)`` and ``("path", scene name, spp)``.
+    fresnel)``, ``("path", scene name, spp)`` and ``(AGREEMENT, scene name, None)``.
     """
     cases: list[Case] = []
     methods = settings.chosen_methods()
@@ -56,7 +62,54 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[Case
         for k, spp in enumerate(settings.ladder_spp):
             cases.append(PathCase(f"{scene.name}/path_{spp}spp", scene, pixel, spp, settings.seed + k,
                                   flip_map=True, tag=("path", scene.name, spp)))
+        if settings.cycles_spp and cycles.unsupported(scene) is None:
+            cases.append(agreement_case(scene, settings))
     return cases
+
+
+def agreement_case(scene: Scene, settings: ReportSettings, restriction: "Restriction | None" = None) -> AgreementCase:
+    """Mitsuba's truth of ``scene`` (its :func:`pixel_reference`: unbiased, with its floor from its seeds)
+    scored against Cycles' (``settings.cycles_spp`` per seed of ``settings.cycles_seeds``), both on the
+    methods' object mask. ``restriction``: on that restricted scene instead (:func:`restrictions`).
+    Tag: ``(AGREEMENT, scene name, restriction name or None)``."""
+    target = scene if restriction is None else restriction.scene
+    label = "" if restriction is None else f" ({restriction.name})"
+    return AgreementCase(f"{scene.name}/mitsuba vs cycles{label}", target,
+                         CyclesReference(target, settings.cycles_spp, settings.cycles_seeds, mask_ss=settings.ss),
+                         pixel_reference(target, settings),
+                         tag=(AGREEMENT, scene.name, None if restriction is None else restriction.name))
+
+
+@dataclass(frozen=True)
+class Restriction:
+    """A restricted comparison of the two truths: ``scene`` with part of it left out. ``name`` says
+    which part (``"background"``, ``"one bounce"``, ``"object <name>"``); ``cause``, what a
+    disagreement there points at."""
+    name: str
+    scene: Scene
+    cause: str
+
+
+def restrictions(scene: Scene) -> list[Restriction]:
+    """The restricted comparisons that find where two truths of ``scene`` part, in the order a cause is
+    sought: the environment alone (no objects: the camera, the axes, the environment's lookup), the
+    first bounce alone (``max_depth = 2``: each surface's BSDF on the light it reflects or lets through
+    once), then each object alone (its translation: mesh, material, export), each at the scene's own
+    depth. Where every restricted comparison agrees, the cause lies in what they leave out: the light
+    that travels between objects or bounces more than once."""
+    out = [Restriction("background", dataclasses.replace(scene, objects=()),
+                       "the environment or the camera: the background alone disagrees (axes, the environment's "
+                       "lookup, the camera's projection)")]
+    depth = scene.groundtruth.max_depth
+    if depth is None or depth > 2:
+        out.append(Restriction("one bounce", dataclasses.replace(
+            scene, groundtruth=dataclasses.replace(scene.groundtruth, max_depth=2)),
+            "a surface's BSDF: the first bounce alone disagrees"))
+    if len(scene.objects) > 1:
+        for obj in scene.objects:
+            out.append(Restriction(f"object {obj.name}", dataclasses.replace(scene, objects=(obj,)),
+                                   f"the object {obj.name!r} (its mesh, material or export): it alone disagrees"))
+    return out
 
 
 def method_cases(scenes: Sequence[Scene], settings: ReportSettings, *, flip_map: bool = False) -> list[MethodCase]:

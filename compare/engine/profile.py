@@ -35,13 +35,13 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-from compare.engine.cases import Case, GridReference, MethodCase, PathCase, PixelIntegral, Reference
+from compare.engine.cases import Case, CyclesReference, GridReference, MethodCase, PathCase, PixelIntegral, Reference
 
 __all__ = ["PHASES", "REFERENCE_PHASES", "Part", "Profile", "Recorder", "reference_phase", "case_phase"]
 
 #: the references' phases, by kind (the order of :data:`PHASES`)
 REFERENCE_PHASES = {"grid reference": "grid", "pixel-integral reference": "pixel integral",
-                    "path reference": "path"}
+                    "path reference": "path", "cycles reference": "cycles"}
 PHASES = (*REFERENCE_PHASES, "floors", "path-tracing rungs", "cube-map frames", "engine frames", "cached cases",
           "metrics", "fits", "images and pages", "sweeps", "other")
 OTHER = "other"
@@ -53,6 +53,8 @@ def reference_phase(reference: Reference) -> str:
     """The phase of rendering ``reference``: its kind's entry of :data:`REFERENCE_PHASES`."""
     if isinstance(reference, GridReference):
         return "grid reference"
+    if isinstance(reference, CyclesReference):
+        return "cycles reference"
     return "pixel-integral reference" if isinstance(reference, PixelIntegral) else "path reference"
 
 
@@ -60,7 +62,8 @@ def case_phase(case: Case) -> str:
     """The phase of making ``case``'s image (its scores are ``metrics``)."""
     if isinstance(case, MethodCase):
         return "engine frames" if case.engine else "cube-map frames"
-    return "path-tracing rungs" if isinstance(case, PathCase) else "metrics"     # an ImageCase is only scored
+    # an ImageCase, an AgreementCase: only scored
+    return "path-tracing rungs" if isinstance(case, PathCase) else "metrics"
 
 
 @dataclass(frozen=True)

@@ -61,15 +61,15 @@ from envmap_core.scene import Scene
 
 from compare.engine import case_cache as case_cache_module
 from compare.engine import timing as frame_timing
-from compare.engine.cases import (Case, CaseResult, GridReference, ImageCase, MethodCase, PathCase, PathReference,
-                                  PixelIntegral, Reference)
+from compare.engine.cases import (AgreementCase, Case, CaseResult, CyclesReference, GridReference, ImageCase,
+                                  MethodCase, PathCase, PathReference, PixelIntegral, Reference)
 from compare.engine.executors import Executor, SerialExecutor, TaskFailure
 from compare.engine.profile import Recorder, case_phase, reference_phase
 from compare.scoring import metrics
-from compare.truth import cache, groundtruth
+from compare.truth import cache, cycles, groundtruth
 
-__all__ = ["GridReference", "PixelIntegral", "PathReference", "Reference", "MethodCase", "PathCase", "ImageCase", "Case",
-           "CaseResult", "Renderers", "default_renderers", "render_reference", "run_cases", "run_parts", "failed",
+__all__ = ["GridReference", "PixelIntegral", "PathReference", "CyclesReference", "Reference", "MethodCase", "PathCase",
+           "ImageCase", "AgreementCase", "Case", "CaseResult", "Renderers", "default_renderers", "render_reference", "run_cases", "run_parts", "failed",
            "TIMING_POLICIES"]
 
 TIMING_POLICIES = ("exclusive", "shared")
@@ -110,6 +110,12 @@ def _object_mask(scene: Scene, ss: int):
     return Renderer(scene).render("per_pixel_eye", ss=ss).mask
 
 
+def _floor_mask(mask: np.ndarray) -> np.ndarray | None:
+    """The pixels a reference's floor is measured on: its object mask, or the whole image where the mask
+    is empty (a scene without objects: only the unmasked scores mean anything there)."""
+    return mask if mask.any() else None
+
+
 def _mean(entries) -> tuple[np.ndarray, list[np.ndarray]]:
     images = [e.image for e in entries]
     return (images[0] if len(images) == 1 else np.mean(images, axis=0).astype(np.float32)), images
@@ -125,6 +131,18 @@ def _reference(reference: Reference, use_cache: bool, cache_dir: str | None):
     def cached(**settings):
         return cache.render_cached(reference.scene, cache=cache_dir, use_cache=use_cache, **settings)
 
+    if isinstance(reference, CyclesReference):
+        mask = _object_mask(reference.scene, reference.mask_ss)
+        entries = [cycles.render_cached(reference.scene, spp=reference.spp, seed=seed, cache_dir=cache_dir,
+                                        use_cache=use_cache) for seed in reference.seeds]
+        image, images = _mean(entries)
+        info = {"integrator": "cycles", "spp": reference.spp, "seeds": list(reference.seeds), "ss": None,
+                "geometry": "mesh", "paths": "all", "max_depth": entries[0].settings["max_depth"],
+                "bounces": entries[0].settings["bounces"], "blender": entries[0].settings["blender"],
+                "floor": f"from the spread of {len(entries)} seeds", **_sources(entries),
+                "noise_floor_psnr": metrics.noise_floor_psnr(images, mask=_floor_mask(mask),
+                                                             display=reference.scene.display)}
+        return image, mask, info
     if isinstance(reference, PathReference):
         mask = _object_mask(reference.scene, reference.mask_ss)
         entries = [cached(integrator="path", spp=reference.spp, seed=seed, sampler=reference.sampler)
@@ -134,7 +152,7 @@ def _reference(reference: Reference, use_cache: bool, cache_dir: str | None):
         info = {"integrator": "path", "spp": reference.spp, "seeds": list(reference.seeds),
                 "sampler": reference.sampler, "ss": None,
                 "geometry": "mesh", "paths": "all", "floor": f"from the spread of {len(entries)} seeds",
-                **_sources(entries), "noise_floor_psnr": metrics.noise_floor_psnr(images, mask=mask,
+                **_sources(entries), "noise_floor_psnr": metrics.noise_floor_psnr(images, mask=_floor_mask(mask),
                                                                                  display=reference.scene.display)}
         return image, mask, info
     mask = _object_mask(reference.scene, reference.ss)
@@ -150,7 +168,8 @@ def _reference(reference: Reference, use_cache: bool, cache_dir: str | None):
         info.update(jitter=list(reference.seeds), floor=f"from the spread of {len(entries)} jitter seeds")
     info.update(_sources(entries))
     if isinstance(reference, PixelIntegral):
-        info["noise_floor_psnr"] = metrics.noise_floor_psnr(images, mask=mask, display=reference.scene.display)
+        info["noise_floor_psnr"] = metrics.noise_floor_psnr(images, mask=_floor_mask(mask),
+                                                            display=reference.scene.display)
     elif reference.floor and 2 * reference.ss <= groundtruth.MAX_SS:
         start = time.perf_counter()
         finer = cached(**dict(grid, ss=2 * reference.ss))
@@ -198,6 +217,11 @@ def _reference_task(reference: Reference, renderers: Renderers, use_cache: bool,
     return image, np.asarray(mask, bool), info, work
 
 
+def _references_of(case: Case) -> tuple[Reference, ...]:
+    """The references ``case`` needs: its own, and an agreement case's other truth."""
+    return (case.reference, case.truth) if isinstance(case, AgreementCase) else (case.reference,)
+
+
 def _exposures(info: dict) -> metrics.HdrFlipExposures | None:
     """The reference's HDR-FLIP range from its info (None: not computed, an LDR reference)."""
     recorded = info.get("hdr_flip_exposures")
@@ -205,9 +229,11 @@ def _exposures(info: dict) -> metrics.HdrFlipExposures | None:
 
 
 def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarray, renderers: Renderers,
-               exclusive: bool, exposures: metrics.HdrFlipExposures | None = None) -> dict:
+               exclusive: bool, exposures: metrics.HdrFlipExposures | None = None,
+               given: np.ndarray | None = None) -> dict:
     """Render, time and score one case; plain data back (never drjit objects), with ``work``: its seconds
-    by phase (:mod:`compare.engine.profile`: making the image, then scoring it)."""
+    by phase (:mod:`compare.engine.profile`: making the image, then scoring it). ``given``: an agreement
+    case's image (its Mitsuba truth)."""
     began = time.perf_counter()
     timing: dict[str, Any] = {}
     if isinstance(case, MethodCase):
@@ -240,6 +266,8 @@ def _case_task(case: Case, reference_image: np.ndarray, reference_mask: np.ndarr
             mask = reference_mask
     elif isinstance(case, ImageCase):       # given: scored only, with the reference grid's object mask
         image, mask = case.image, reference_mask
+    elif isinstance(case, AgreementCase):   # the other truth: scored only, on the Cycles reference's mask
+        image, mask = np.asarray(given, np.float32), reference_mask
     else:
         if case.timed:      # warm-up, untimed: one pass of each size the render uses (not the whole render)
             width, height = case.scene.camera.resolution
@@ -320,8 +348,9 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
     references: dict[tuple, Reference] = {}
     users: dict[tuple, list[Case]] = {}
     for case in cases:
-        references.setdefault(case.reference.key, case.reference)
-        users.setdefault(case.reference.key, []).append(case)
+        for needed in _references_of(case):
+            references.setdefault(needed.key, needed)
+            users.setdefault(needed.key, []).append(case)
     ref_keys = list(references)
     ref_out: dict[tuple, Any] = {}
     with recorder.stage("references"):
@@ -352,6 +381,14 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
                     results[case.id] = CaseResult(case, error=f"reference failed: {ref.message}", attempts=0)
                     continue
                 image_true, mask_true, info = ref
+                given = None
+                if isinstance(case, AgreementCase):      # the image is the other truth, rendered in stage 1
+                    truth = ref_out[case.truth.key]
+                    if isinstance(truth, TaskFailure):
+                        results[case.id] = CaseResult(case, reference=info, error=f"reference failed: {truth.message}",
+                                                      attempts=0, reference_image=image_true)
+                        continue
+                    given = truth[0]
                 if reuse and case_cache_module.cacheable(case):
                     start = time.perf_counter()
                     keys[case.id] = case_cache_module.case_key(case, info, exclusive=exclusive)
@@ -363,7 +400,7 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
                         advance(case.id)
                         continue
                 runnable.append(case)
-                args.append((case, image_true, mask_true, renderers, exclusive, _exposures(info)))
+                args.append((case, image_true, mask_true, renderers, exclusive, _exposures(info), given))
             for index, outcome in executor.map(_case_task, args, labels=[c.id for c in runnable],
                                                exclusive=exclusive):
                 case = runnable[index]
@@ -376,6 +413,8 @@ def run_cases(cases: Sequence[Case], *, executor: Executor | None = None, render
                     if case.id in keys:
                         case_cache_module.store(folder, keys[case.id], outcome)
                     results[case.id] = CaseResult(case, reference=info, reference_image=image_true, **outcome)
+                    if isinstance(case, AgreementCase):
+                        results[case.id].truth = dict(ref_out[case.truth.key][2])
                 advance(case.id)
     return [results[c.id] for c in cases]
 

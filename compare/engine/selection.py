@@ -46,6 +46,9 @@ class ReportSettings:
     # stratified renders on this finer grid, one per jitter seed, their mean (None: the methods' own grid)
     pixel_ss: int | None = 16
     pixel_seeds: tuple[int, ...] = (0, 1)
+    # the second truth (Blender's Cycles, compare.truth.cycles): spp per seed, and its seeds; None: not rendered
+    cycles_spp: int | None = 512
+    cycles_seeds: tuple[int, ...] = (0, 1)
 
     def chosen_methods(self) -> tuple[MethodSpec, ...]:
         """The methods the report measures: ``methods``, or every registered one at its defaults."""
@@ -66,7 +69,7 @@ class ReportSettings:
 # 6.0 from 256 to 1024 against it, against the fixed ss 4 grid 3.1 and 0.2; against a fixed ss 16 grid
 # 11.2 and 3.6 (fixed grids alias alike in every pixel)
 FULL = ReportSettings(width=192, ss=4)
-QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True)
+QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, cycles_spp=128)
 
 
 

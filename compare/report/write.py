@@ -59,7 +59,7 @@ from envmap_core.scene import Scene, dump_scene, scene_digest
 from compare import engine, pages
 from compare.engine import timing
 from compare.engine.cases import MethodCase, PathCase
-from compare.engine.plans import TWO_TRANSMISSIONS
+from compare.engine.plans import AGREEMENT, TWO_TRANSMISSIONS
 from compare.engine.profile import Part, Profile, Recorder
 from compare.engine.selection import FULL, QUICK, ReportSettings, scene_has_glass, variant_slug
 from compare.errors import InputError
@@ -85,7 +85,7 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     folder = out_dir / scene.name
     folder.mkdir(parents=True, exist_ok=True)
     second = {(r.case.tag[2], r.case.tag[3]): r for r in results if r.case.tag[0] == TWO_TRANSMISSIONS}
-    results = [r for r in results if r.case.tag[0] != TWO_TRANSMISSIONS]
+    results = [r for r in results if r.case.tag[0] not in (TWO_TRANSMISSIONS, AGREEMENT)]   # agreement: its own line
     method_results = [r for r in results if isinstance(r.case, MethodCase)]
     reference = _reference_image(method_results or results)
     gt_info = dict((method_results or results)[0].reference) if results else {}
@@ -247,7 +247,7 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
                 settings: ReportSettings, started: datetime.datetime, executor: dict[str, Any],
                 sweeps: Sequence[dict[str, Any]] = (), failed: Sequence[str] = (),
                 notes: Sequence[str] = (), recorder: Recorder | None = None,
-                ceilings: Sequence[dict[str, Any]] = ()) -> "ReportOutcome":
+                ceilings: Sequence[dict[str, Any]] = (), agreements: dict[str, dict] | None = None) -> "ReportOutcome":
     """Write the report of ``scenes`` from the engine's ``results`` of :func:`compare.engine.plans.report_cases`.
 
     Per scene its images, error maps and charts; then the summary chart, ``index.html``,
@@ -256,6 +256,8 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
     ``failed`` the one-line errors of every case of the run that failed (scenes' and sweeps');
     ``notes`` one-line remarks shown at the top (e.g. engines unavailable on this machine);
     ``ceilings`` the scenes' ceiling tables (:func:`compare.fit.ceilings.scene_ceilings`, plain data);
+    ``agreements`` each scene's line of the two truths (:func:`compare.report.agreement.scene_agreement`,
+    or ``{"skipped": why}``), in its entry as ``agreement`` (a flagged scene: in the outcome's ``flagged``);
     ``recorder`` the run's (:class:`compare.engine.profile.Recorder`; default: one started here, so
     the profile covers these pages alone), which gets this stage (``report pages``: each scene's images,
     error maps and charts for its scene, the rest report-wide) and gives the profile written: from its
@@ -272,6 +274,7 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
         for scene in scenes:
             with recorder.timed("images and pages", [Part("scene", scene.name)]):
                 scene_entries.append(_present_scene(scene, by_scene.get(scene.name, []), out_dir, settings))
+                scene_entries[-1]["agreement"] = (agreements or {}).get(scene.name)
         with recorder.timed("images and pages"):
             charts.plot_summary(out_dir / "charts" / "summary",
                                 {r["name"]: (_against_pixel([e for e in r["methods"]
@@ -292,7 +295,9 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
     _write_text(out_dir / "summary.md", _summary_markdown(document))
     _write_text(out_dir / "index.html", _html(document))
     false_claims = tuple(f"{c['claim']}: {c['measured']}" for c in document["checks"] if c["holds"] is False)
-    return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims, profile)
+    flagged = tuple(f"{r['name']}: Mitsuba and Cycles disagree ({_agreement_text(r['agreement'])}); likely cause: "
+                    f"{r['agreement']['cause']}" for r in scene_entries if (r.get("agreement") or {}).get("flagged"))
+    return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims, profile, flagged)
 
 
 @dataclass(frozen=True)
@@ -304,14 +309,15 @@ class ReportOutcome:
     failed: tuple[str, ...] = ()
     false_claims: tuple[str, ...] = ()
     profile: Profile | None = None
+    flagged: tuple[str, ...] = ()          # scenes whose two truths disagree, one line each (with the cause)
 
     @property
     def exit_code(self) -> int:
         return 1 if self.failed else 0
 
     def strict_exit_code(self) -> int:
-        """``report --strict``: 1 also when a claim is false."""
-        return 1 if self.failed or self.false_claims else 0
+        """``report --strict``: 1 also when a claim is false or a scene's two truths disagree."""
+        return 1 if self.failed or self.false_claims or self.flagged else 0
 
 
 def _rungs(result: dict) -> list[timing.Rung]:
@@ -409,6 +415,27 @@ _NO_EQUAL_TIME = {"path_psnr_masked": None, "path_spp": None, "bound": "", "equa
                   "equal_psnr_bound": ""}
 
 
+def _agreement_text(line: dict) -> str:
+    """A scene's agreement line as one sentence (the page's, the summary's, the flag's)."""
+    if "skipped" in line:
+        return f"not rendered by Cycles: {line['skipped']}"
+    c = line.get("measured")
+    if c is None:
+        return "not measured"
+    if c.get("error"):
+        return f"Cycles failed: {c['error']}"
+    floors = c["floors"]
+    judged = "masked PSNR" if c.get("masked", True) else "PSNR (no object mask)"
+    return (f"Mitsuba against Cycles {_f(c['psnr_masked'] if c.get('masked', True) else c['psnr'])} dB {judged}, "
+            f"FLIP masked {_f(c['flip_masked'], 4)}"
+            + (f", HDR-FLIP masked {_f(c['hdr_flip_masked'], 4)}" if c.get("hdr_flip_masked") is not None else "")
+            + f"; floors: Mitsuba {_f(floors['mitsuba'])} dB, Cycles {_f(floors['cycles'])} dB, together "
+            f"{_f(floors['combined'])} dB; Cycles {c['spp']} spp x {len(c.get('seeds') or [])} seeds, "
+            f"{c['bounces']} bounces (Mitsuba's max_depth {c['max_depth']}), "
+            f"{'cached' if c.get('cached') else _ms(c.get('seconds'))}"
+            + ("; they agree" if c["agrees"] else "; they disagree" if c["agrees"] is False else "") + ".")
+
+
 def _csv_number(value) -> str:
     if value is None:
         return ""
@@ -490,6 +517,9 @@ def _summary_markdown(document: dict) -> str:
                          f"| {_f(e['ssim_masked'], 4)} | {_f(e['flip_masked'], 4)} |{hdr} {_f(e['relmse_masked'], 4)} |{ev}")
         lines += ["", "Equal time (every image against the ladder's pixel-integral reference):", "",
                   charts.equal_time_markdown(r["equal_time"])]
+        if r.get("agreement") is not None:
+            lines += ["", f"Second truth: {_agreement_text(r['agreement'])}"
+                      + (f" **Flagged**: likely cause: {r['agreement']['cause']}." if r["agreement"].get("flagged") else "")]
     lines += _ceilings_markdown(document.get("ceilings") or [])
     if document["sweeps"]:
         quick = " (quick runs: few points, small images)" if any(s["quick"] for s in document["sweeps"]) else ""
@@ -569,6 +599,7 @@ def _html(document: dict) -> str:
         floor_margin=f"{metrics.FLOOR_MARGIN_DB:g}",
         data=json.dumps(pages.json_safe(viewer_data)).replace("</", "<\\/"), profile=_profile_rows(document["system"]["profile"]),
         ceiling_rows=_ceiling_rows(document.get("ceilings") or []), ceiling_note=_CEILING_NOTE,
+        agreement_text=_agreement_text,
         executor_text=_executor_text(
             document["system"]["executor"]), metric_columns=(("psnr", 2), ("ssim", 4), ("flip", 4), ("hdr_flip", 4),
                                                              ("relmse", 4), ("ev_error", 3)),

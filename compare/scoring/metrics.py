@@ -102,7 +102,8 @@ from envmap_core.scene import Display  # noqa: E402
 
 from compare.scoring import display as display_transform  # noqa: E402
 
-__all__ = ["HIGHER_IS_BETTER", "higher_is_better", "better", "noise_floor_psnr", "FLOOR_MARGIN_DB", "at_floor", "SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
+__all__ = ["HIGHER_IS_BETTER", "higher_is_better", "better", "noise_floor_psnr", "FLOOR_MARGIN_DB", "at_floor",
+           "combined_floor", "truths_agree", "SCORED_IMAGES", "SSIM_BORDER", "RELMSE_EPS", "METRIC_NAMES", "to_display", "is_hdr",
            "psnr", "ssim", "ssim_map", "flip", "flip_map", "relmse", "LUMINANCE", "ev_error", "score", "score_and_flip_map"]
 __all__ += ["nan_scores", "HdrFlipExposures", "hdr_flip_exposures", "hdr_flip_map", "hdr_flip",
             "describe_scored_images", "reference_display"]
@@ -621,6 +622,28 @@ def at_floor(psnr_masked, floor) -> bool:
     if psnr_masked is None or floor is None or not math.isfinite(floor) or math.isnan(psnr_masked):
         return False
     return psnr_masked >= floor - FLOOR_MARGIN_DB
+
+
+def combined_floor(*floors) -> float:
+    """The PSNR at which two independent noisy truths of one image meet when both are right, from their
+    floors (each the PSNR a perfect image scores against it, :func:`noise_floor_psnr`): each errs with
+    its own variance, and the variances of independent errors add: ``-10 log10(sum 10^(-floor / 10))``.
+    NaN where a floor is missing or NaN (an infinite floor adds nothing)."""
+    values = [float(f) for f in floors if f is not None]
+    if not floors or len(values) != len(floors) or any(math.isnan(f) for f in values):
+        return math.nan
+    mse = sum(10.0 ** (-f / 10.0) for f in values if math.isfinite(f))
+    return math.inf if mse == 0.0 else -10.0 * math.log10(mse)
+
+
+def truths_agree(psnr, floors) -> bool | None:
+    """True when two truths' PSNR against each other is within :data:`FLOOR_MARGIN_DB` of (or above) the
+    :func:`combined_floor` of their ``floors``: they differ by no more than their own noise. None where
+    the score or a floor is missing."""
+    floor = combined_floor(*floors)
+    if psnr is None or math.isnan(floor) or math.isnan(psnr):
+        return None
+    return bool(psnr >= floor - FLOOR_MARGIN_DB)
 
 
 def score(image_true, image_test, *, mask, display: Display | None = None,

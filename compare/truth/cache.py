@@ -42,7 +42,7 @@ from compare.errors import InputError
 from compare.truth import groundtruth
 
 __all__ = ["FORMAT", "CACHE_ENV", "DEFAULT_CACHE_DIR", "CachedRender", "cache_dir", "cache_key", "code_digest",
-           "render_cached"]
+           "render_cached", "cached_render", "source_digest"]
 
 FORMAT = 1                                   # bump when the meaning of an entry changes
 CACHE_ENV = "ENVMAP_CACHE"
@@ -85,10 +85,19 @@ _GROUNDTRUTH_MODULES = ("compare.truth.groundtruth", "compare.truth.translate", 
 @functools.cache
 def code_digest() -> str:
     """Hex SHA-256 of the source of every module that decides the ground truth's pixels."""
+    return source_digest(_GROUNDTRUTH_MODULES)
+
+
+def source_digest(modules, files=()) -> str:
+    """Hex SHA-256 of the source of the named ``modules`` (imported) and of ``files`` (paths, read as
+    they are: a script that runs in another process)."""
     digest = hashlib.sha256()
-    for name in _GROUNDTRUTH_MODULES:
+    for name in modules:
         digest.update(name.encode())
         digest.update(Path(importlib.import_module(name).__file__).read_bytes())
+    for path in files:
+        digest.update(Path(path).name.encode())
+        digest.update(Path(path).read_bytes())
     return digest.hexdigest()
 
 
@@ -121,19 +130,29 @@ def render_cached(scene: Scene, *, cache: str | os.PathLike | None = None, use_c
         written.
     """
     resolved = groundtruth.resolve_settings(scene, **settings)
-    key = cache_key(scene, resolved)
+    return cached_render(scene, cache_key(scene, resolved), resolved, lambda: _render(scene, resolved, progress),
+                         cache=cache, use_cache=use_cache)
+
+
+def cached_render(scene: Scene, key: str, settings: dict, render: Callable[[], tuple[np.ndarray, float]], *,
+                  cache: str | os.PathLike | None = None, use_cache: bool = True,
+                  versions: dict | None = None) -> CachedRender:
+    """The cache's one door: the entry ``key`` if it is valid, else ``render()`` (the image and its
+    seconds), stored under ``key`` with ``settings`` and ``versions`` (added to the sidecar's). Every
+    truth renders through it: Mitsuba's (:func:`render_cached`) and Cycles' (:mod:`compare.truth.cycles`).
+    """
     if not use_cache:
-        image, seconds = _render(scene, resolved, progress)
-        return CachedRender(image, False, key, resolved, seconds)
+        image, seconds = render()
+        return CachedRender(image, False, key, settings, seconds)
     folder = cache_dir(cache)
     exr, sidecar = folder / f"{key}.exr", folder / f"{key}.json"
     entry = _load(exr, sidecar, key, scene)
     if entry is not None:
         image, info = entry
-        return CachedRender(image, True, key, resolved, float(info.get("seconds", 0.0)), exr)
-    image, seconds = _render(scene, resolved, progress)
-    _store(folder, exr, sidecar, key, scene, resolved, image, seconds)
-    return CachedRender(image, False, key, resolved, seconds, exr)
+        return CachedRender(image, True, key, settings, float(info.get("seconds", 0.0)), exr)
+    image, seconds = render()
+    _store(folder, exr, sidecar, key, scene, settings, image, seconds, versions or {})
+    return CachedRender(image, False, key, settings, seconds, exr)
 
 
 def _render(scene: Scene, settings: dict, progress) -> tuple[np.ndarray, float]:
@@ -166,7 +185,7 @@ def _load(exr: Path, sidecar: Path, key: str, scene: Scene) -> tuple[np.ndarray,
 
 
 def _store(folder: Path, exr: Path, sidecar: Path, key: str, scene: Scene, settings: dict,
-           image: np.ndarray, seconds: float) -> None:
+           image: np.ndarray, seconds: float, versions: dict) -> None:
     """Write the EXR, then the sidecar, each atomically."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -186,7 +205,7 @@ def _store(folder: Path, exr: Path, sidecar: Path, key: str, scene: Scene, setti
         "exr_sha256": hashlib.sha256(exr.read_bytes()).hexdigest(),
         "seconds": round(seconds, 4),
         "versions": {"mitsuba": mi.__version__, "drjit": dr.__version__, "numpy": np.__version__,
-                     "python": platform.python_version()},
+                     "python": platform.python_version(), **versions},
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     try:

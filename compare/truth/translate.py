@@ -57,7 +57,7 @@ from envmap_core.scene import Diffuse, Glass, Mirror, Mix, Scene, Texture, resol
 from compare.errors import InputError
 
 __all__ = ["scene_dict", "object_material", "object_keys", "GEOMETRIES", "DISTANT_MODES", "FAR_BOX_SCALE",
-           "ENV_WALL_PREFIX", "OBJECT_PREFIX"]
+           "ENV_WALL_PREFIX", "OBJECT_PREFIX", "lat_long_source", "scene_extent"]
 
 GEOMETRIES = ("mesh", "analytic")
 DISTANT_MODES = ("auto", "box", "envmap")
@@ -199,14 +199,14 @@ def _environment(scene: Scene, distant: str) -> dict:
     env = scene.environment
     if env.kind == "box":
         return _walls(environment_cubemap(scene), np.asarray(env.center, float), env.half_size)
-    if distant == "envmap" or (distant == "auto" and _lat_long_source(env)):
+    if distant == "envmap" or (distant == "auto" and lat_long_source(env)):
         return {"env-distant": {
             "type": "envmap",
             "bitmap": mi.Bitmap(np.ascontiguousarray(environment_equirect(scene), dtype=np.float32)),
         }}
     # far away around the camera: parallax below 1e-6 radians per unit of the scene's extent
     centre = np.asarray(scene.camera.origin, float)
-    return _walls(environment_cubemap(scene), centre, FAR_BOX_SCALE * _extent(scene, centre))
+    return _walls(environment_cubemap(scene), centre, FAR_BOX_SCALE * scene_extent(scene, centre))
 
 
 def _far_clip(scene: Scene, distant: str) -> float:
@@ -214,15 +214,17 @@ def _far_clip(scene: Scene, distant: str) -> float:
     farther (the ``path`` integrator clips its rays there; a far box of a scene larger than 1e3 would
     vanish)."""
     env, origin = scene.environment, np.asarray(scene.camera.origin, float)
-    reach = _extent(scene, origin)                 # the objects
+    reach = scene_extent(scene, origin)                 # the objects
     if env.kind == "box":
         reach = max(reach, np.linalg.norm(np.asarray(env.center, float) - origin) + math.sqrt(3) * env.half_size)
-    elif distant == "box" or (distant == "auto" and not _lat_long_source(env)):
+    elif distant == "box" or (distant == "auto" and not lat_long_source(env)):
         reach = math.sqrt(3) * FAR_BOX_SCALE * reach
     return max(1.0e9, 2.0 * float(reach))
 
 
-def _lat_long_source(env) -> bool:
+def lat_long_source(env) -> bool:
+    """True for a distant environment whose truth is a lat-long image (an equirect, the sky): the
+    ``"auto"`` mode draws it as Mitsuba's ``envmap``; a cube-face source as far walls."""
     return env.source[0] == "equirect" or env.source == ("procedural", "sky")
 
 
@@ -243,7 +245,7 @@ def _walls(cubemap: CubeMap, centre: np.ndarray, half_size: float) -> dict:
     return walls
 
 
-def _extent(scene: Scene, centre: np.ndarray) -> float:
+def scene_extent(scene: Scene, centre: np.ndarray) -> float:
     """The largest distance from ``centre`` to a vertex of the scene, at least 1."""
     distances = [np.max(np.linalg.norm(m.positions - centre, axis=1)) for m in object_meshes(scene)]
     return float(max([1.0, *distances]))

@@ -1,0 +1,82 @@
+"""The two truths' agreement: per scene, Mitsuba's truth against Cycles', both floors, a flag and its cause.
+
+A scene's line (:func:`scene_agreement`) holds the masked PSNR, FLIP (and, for an HDR scene, HDR-FLIP
+and the EV error) of Mitsuba's truth scored against Cycles' (the agreement case of
+:func:`compare.engine.plans.agreement_case`), the two truths' floors (each from its own seeds'
+spread) and the floor they meet at when both are right (:func:`compare.scoring.metrics.combined_floor`).
+The scene is *flagged* when the two part by more than that allows
+(:func:`compare.scoring.metrics.truths_agree` is False). A flagged scene's restricted comparisons
+(:func:`compare.engine.plans.restrictions`: the background alone, one bounce, each object alone)
+name the likely cause: the first of them that disagrees too, or, where all agree, the light that
+travels between objects or bounces more than once. A comparison without an object mask (the
+background alone) is judged on the whole image.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+from compare.engine import CaseResult
+from compare.scoring import metrics
+
+__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "flagged_scenes"]
+
+UNEXPLAINED = ("the light between objects or after more than one bounce: every restricted comparison agrees "
+               "(the scene's depth, its interreflections)")
+_SCORES = ("psnr", "psnr_masked", "flip_masked", "hdr_flip_masked", "ev_error_masked")
+
+
+def _finite(value) -> float | None:
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def comparison(result: CaseResult) -> dict[str, Any]:
+    """One agreement case's numbers: its scores, the floors (``mitsuba``, ``cycles``, ``combined``),
+    ``agrees`` (None where not measurable) and what Cycles took (``seconds``, ``spp``, ``seeds``,
+    ``blender``); ``error`` for a failed case."""
+    cycles_info = dict(result.reference)
+    out: dict[str, Any] = {"id": result.case.id, "restriction": result.case.tag[2],
+                           "spp": cycles_info.get("spp"), "seeds": cycles_info.get("seeds"),
+                           "blender": cycles_info.get("blender"), "bounces": cycles_info.get("bounces"),
+                           "max_depth": cycles_info.get("max_depth"),
+                           "seconds": cycles_info.get("seconds"), "cached": cycles_info.get("cached")}
+    if not result.ok:
+        return {**out, "error": result.error, "agrees": None}
+    masked = bool(result.mask is not None and result.mask.any())
+    floors = {"mitsuba": _finite(result.truth.get("noise_floor_psnr")),
+              "cycles": _finite(cycles_info.get("noise_floor_psnr"))}
+    combined = metrics.combined_floor(floors["mitsuba"], floors["cycles"])
+    judged = result.scores.get("psnr_masked" if masked else "psnr")
+    return {**out, **{k: result.scores.get(k) for k in _SCORES}, "masked": masked, "judged_on":
+            "psnr_masked" if masked else "psnr", "floors": {**floors, "combined": _finite(combined)},
+            "agrees": metrics.truths_agree(judged, (floors["mitsuba"], floors["cycles"])),
+            "mitsuba": {k: result.truth.get(k) for k in ("integrator", "ss", "spp", "seeds", "jitter", "sampler",
+                                                           "max_depth")}}
+
+
+def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] = ()) -> dict[str, Any]:
+    """A scene's agreement line from its agreement results (the scene's own, tag ``(..., None)``, and
+    its restricted ones, tagged with the restriction's name) and the restrictions run
+    (:class:`compare.engine.plans.Restriction`, in the order a cause is sought): the scene's
+    :func:`comparison`, ``flagged``, ``cause`` (None unless flagged) and ``restrictions`` (each one's
+    comparison)."""
+    main = next((r for r in results if r.case.tag[2] is None), None)
+    if main is None:
+        return {"measured": None, "flagged": False, "cause": None, "restrictions": []}
+    measured = comparison(main)
+    flagged = measured["agrees"] is False
+    by_name = {r.case.tag[2]: comparison(r) for r in results if r.case.tag[2] is not None}
+    ordered = [by_name[x.name] for x in restrictions if x.name in by_name]
+    cause = None
+    if flagged:
+        cause = next((x.cause for x in restrictions if (by_name.get(x.name) or {}).get("agrees") is False), None)
+        if cause is None:
+            cause = (UNEXPLAINED if ordered and all(c.get("agrees") for c in ordered)
+                     else "not found: the restricted comparisons did not run or could not be judged")
+    return {"measured": measured, "flagged": flagged, "cause": cause, "restrictions": ordered}
+
+
+def flagged_scenes(results: Sequence[CaseResult]) -> list[str]:
+    """The names of the scenes whose own agreement case says the two truths disagree."""
+    return [r.case.tag[1] for r in results if r.case.tag[2] is None and comparison(r)["agrees"] is False]
