@@ -54,3 +54,12 @@ def groundtruth_cache(tmp_path_factory) -> Path:
     entries are keyed by content (scene, settings, code, versions), so sharing them changes no result,
     only how often the same reference is rendered."""
     return tmp_path_factory.mktemp("groundtruth-cache")
+
+
+@pytest.fixture(scope="session")
+def blender() -> None:
+    """Blender's Cycles (``bpy``, the optional extra ``[cycles]``; missing: see :func:`missing`)."""
+    from compare.truth import cycles
+    reason = cycles.available()
+    if reason is not None:
+        missing("Blender's Cycles (bpy)", "./run test installs it (pip install '.[cycles]', CPython 3.11)")

@@ -16,8 +16,13 @@ Mitsuba's BSDFs, is :mod:`compare.truth.cycles_job`'s docstring.
   decides the pixels (this one, the job script, the glTF export and envmap_core's scene, camera,
   geometry and environment).
 - :func:`blender_bounces`: Mitsuba's ``max_depth`` counts path segments (1: only what the camera
-  sees, 2: one bounce); Cycles' bounce limit counts scattering events after the first hit, so the
-  same paths are ``max_depth - 1`` bounces (tests/test_cycles.py renders both sides of the boundary).
+  sees, 2: one bounce to an emitter). Cycles' bounce limit B lets a path scatter B + 1 times and still
+  count the emitter its last ray meets or its last light sample reaches (B = 0 is direct light: the
+  environment in a mirror, the sun through a rough lobe), so the same paths are ``max_depth - 2``
+  bounces. Measured: sun_glossy (max_depth 2) at 96 px agrees at 45.5 dB with B = 0 and 18.9 dB with
+  B = 1 (the floor lit by the sphere's highlight, a path Mitsuba leaves out); tests/test_cycles.py
+  renders both sides of the boundary. ``max_depth = 1`` has no Cycles counterpart where anything
+  scatters (:func:`unsupported`); where nothing does, B = 0 follows the same paths.
 - :func:`unsupported`: what this truth cannot render, as one line (a scene glTF cannot express, a
   scene with directional lights, which the export does not carry).
 
@@ -54,7 +59,7 @@ from compare.truth import cache, groundtruth
 from compare.truth.translate import FAR_BOX_SCALE, lat_long_source, scene_extent
 
 __all__ = ["EXTRA", "JOB_SCRIPT", "FORMAT", "DEFAULT_TIMEOUT_S", "CyclesUnavailable", "CyclesError", "available",
-           "blender_version", "blender_bounces", "unsupported", "write_job", "render", "render_cached",
+           "blender_version", "blender_bounces", "unsupported", "write_job", "run_job", "render", "render_cached",
            "cache_key"]
 
 EXTRA = "cycles"                                    # pip install .[cycles]
@@ -93,10 +98,11 @@ def available() -> str | None:
 
 
 def blender_bounces(max_depth: int) -> int:
-    """Cycles' bounce limit that follows the same paths as Mitsuba's ``max_depth`` (module docstring)."""
+    """Cycles' bounce limit that follows the same paths as Mitsuba's ``max_depth`` (module docstring):
+    ``max(max_depth - 2, 0)``."""
     if isinstance(max_depth, bool) or not isinstance(max_depth, int) or max_depth < 1:
         raise ValueError(f"max_depth must be an integer >= 1, got {max_depth!r}")
-    return max_depth - 1
+    return max(max_depth - 2, 0)
 
 
 def unsupported(scene: Scene) -> str | None:
@@ -107,6 +113,9 @@ def unsupported(scene: Scene) -> str | None:
         return str(error)
     if scene.lights:
         return f"{scene.path.name}: lights: directional lights are not part of the glTF export"
+    if groundtruth.default_max_depth(scene) == 1 and any(isinstance(o.material, (Mirror, Glass)) for o in scene.objects):
+        return (f"{scene.path.name}: groundtruth.max_depth: 1 (emitters seen directly) has no Cycles bounce limit "
+                f"(0 bounces still reflect once)")
     return None
 
 
@@ -222,21 +231,29 @@ def render(scene: Scene, *, spp: int, seed: int = 0, max_depth: int | None = Non
         raise CyclesUnavailable(reason)
     with tempfile.TemporaryDirectory(prefix="envmap-cycles-") as work:
         job = write_job(scene, work, spp=spp, seed=seed, max_depth=max_depth, threads=threads)
-        output = Path(work) / "cycles.exr"
-        try:
-            # -P: the script's folder stays off sys.path (this module's name, cycles, is Blender's add-on's)
-            done = subprocess.run([sys.executable, "-P", str(JOB_SCRIPT), str(job)], capture_output=True, text=True,
-                                  timeout=timeout_s, cwd=work, stdin=subprocess.DEVNULL)
-        except subprocess.TimeoutExpired:
-            raise CyclesError(f"{scene.path.name}: the Cycles render took longer than {timeout_s:g} s") from None
-        if done.returncode != 0 or not output.is_file():
-            raise CyclesError(f"{scene.path.name}: Blender {_describe_exit(done.returncode)} "
-                              f"({'no image written' if not output.is_file() else 'after writing its image'}); "
-                              f"its last lines: {_tail(done.stdout + done.stderr)}")
-        try:
-            image = read_image(output)
-        except ImageError as error:
-            raise CyclesError(f"{scene.path.name}: Cycles' image cannot be read ({error})") from None
+        return run_job(job, scene, timeout_s=timeout_s)
+
+
+def run_job(job: str | os.PathLike, scene: Scene, *, timeout_s: float = DEFAULT_TIMEOUT_S) -> np.ndarray:
+    """Run a job file (:func:`write_job`) in Blender: its image, float32 [H, W, 3] (``scene``: the camera's
+    size, and the file named in messages). Raises :class:`CyclesError` as :func:`render`."""
+    job = Path(job)
+    output = Path(json.loads(job.read_text(encoding="utf-8"))["output"])
+    output.unlink(missing_ok=True)
+    try:
+        # -P: the script's folder stays off sys.path (this module's name, cycles, is Blender's add-on's)
+        done = subprocess.run([sys.executable, "-P", str(JOB_SCRIPT), str(job)], capture_output=True, text=True,
+                              timeout=timeout_s, cwd=job.parent, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        raise CyclesError(f"{scene.path.name}: the Cycles render took longer than {timeout_s:g} s") from None
+    if done.returncode != 0 or not output.is_file():
+        raise CyclesError(f"{scene.path.name}: Blender {_describe_exit(done.returncode)} "
+                          f"({'no image written' if not output.is_file() else 'after writing its image'}); "
+                          f"its last lines: {_tail(done.stdout + done.stderr)}")
+    try:
+        image = read_image(output)
+    except ImageError as error:
+        raise CyclesError(f"{scene.path.name}: Cycles' image cannot be read ({error})") from None
     width, height = scene.camera.resolution
     if image.shape != (height, width, 3):
         raise CyclesError(f"{scene.path.name}: Cycles wrote a {image.shape[1]}x{image.shape[0]} image, "

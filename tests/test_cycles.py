@@ -1,0 +1,196 @@
+"""The second truth: Blender's Cycles on the scene's glTF export (compare.truth.cycles), against Mitsuba.
+
+Cycles shares none of the Mitsuba translation's code: it reads the glTF export with Blender's own
+importer, its camera, its BSDFs and its sampler are Blender's. Mitsuba's side here is the
+deterministic integrator's stratified renders (the pixel integral, :func:`groundtruth.render` with
+``jitter``), or its path tracer for rough mirrors. What each test would catch is in its docstring.
+"""
+
+import dataclasses
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from envmap_core.render import Renderer
+from envmap_core.scene import load_scene
+
+from compare.engine.selection import resized
+from compare.errors import InputError
+from compare.scoring import metrics
+from compare.truth import cycles, groundtruth
+
+pytestmark = pytest.mark.usefixtures("blender")
+
+
+def _scene(scenes_dir, name, width, **truth):
+    scene = resized(load_scene(scenes_dir / f"{name}.toml"), width)
+    if truth:
+        scene = dataclasses.replace(scene, groundtruth=dataclasses.replace(scene.groundtruth, **truth))
+    return scene
+
+
+def _mitsuba(scene, ss=4, seeds=(0, 1)):
+    """The pixel integral (two stratified renders) and its floor on ``mask``."""
+    return [groundtruth.render(scene, ss=ss, jitter=seed) for seed in seeds]
+
+
+def _cycles(scene, spp, seeds=(0, 1), **options):
+    return [cycles.render(scene, spp=spp, seed=seed, **options) for seed in seeds]
+
+
+def _agreement(scene, mitsuba, blender, mask):
+    """(PSNR of the two means on ``mask``, the floor they meet at when both are right)."""
+    floors = [metrics.noise_floor_psnr(images, mask=mask, display=scene.display) for images in (mitsuba, blender)]
+    psnr = metrics.psnr(np.mean(mitsuba, 0), np.mean(blender, 0), mask=mask, display=scene.display)
+    return psnr, metrics.combined_floor(*floors)
+
+
+def _mask(scene, ss=4):
+    return Renderer(scene).render("per_pixel_eye", ss=ss).mask
+
+
+def test01_environment_alone_agrees(scenes_dir):
+    """The background alone (sphere_distant without its sphere: the lat-long sky over a checker ground,
+    Mitsuba's ``envmap``) at >= 45 dB over the whole image. Fails when the world's axes (glTF's +Y up
+    against Blender's +Z up), Mitsuba's lat-long addressing (rows on the poles, u from -Z), the camera's
+    projection or its fov axis are wrong."""
+    scene = dataclasses.replace(_scene(scenes_dir, "sphere_distant", 48), objects=())
+    psnr, floor = _agreement(scene, _mitsuba(scene), _cycles(scene, 32), None)
+    assert psnr >= 45.0, (psnr, floor)
+
+
+def test02_mirror_ball_agrees(scenes_dir):
+    """A roughness-0 mirror sphere (sphere_distant) at >= 45 dB masked. Fails when the mirror is not
+    Fresnel-free (a Principled or a dielectric-Fresnel surface), one-sided the wrong way, or its normals
+    (the export's vertex normals, Blender's custom normals) are off."""
+    scene = _scene(scenes_dir, "sphere_distant", 48)
+    mask = _mask(scene)
+    psnr, floor = _agreement(scene, _mitsuba(scene), _cycles(scene, 64), mask)
+    assert psnr >= 45.0, (psnr, floor)
+
+
+def test03_a_flipped_axis_of_the_export_fails(scenes_dir, tmp_path):
+    """The same mirror ball with the export's x axis flipped (every node's matrix mirrored, the camera
+    with it; the environment not): the background and the reflection come out mirrored and the score
+    falls far below 45 dB. Fails when the comparison cannot see an axis convention at all (a symmetric
+    scene, or a world lookup that ignores direction)."""
+    scene = _scene(scenes_dir, "sphere_distant", 48)
+    mask = _mask(scene)
+    images = []
+    for seed in (0, 1):
+        folder = tmp_path / f"seed{seed}"
+        job = cycles.write_job(scene, folder, spp=64, seed=seed)
+        gltf = Path(json.loads(job.read_text())["gltf"])
+        document = json.loads(gltf.read_text())
+        flip = np.diag([-1.0, 1.0, 1.0, 1.0])
+        for node in document["nodes"]:
+            if "matrix" in node:
+                node["matrix"] = (flip @ np.asarray(node["matrix"]).reshape(4, 4).T).T.reshape(-1).tolist()
+        gltf.write_text(json.dumps(document))
+        images.append(cycles.run_job(job, scene))
+    mitsuba = _mitsuba(scene)
+    good, _ = _agreement(scene, mitsuba, _cycles(scene, 64), None)
+    flipped = metrics.psnr(np.mean(mitsuba, 0), np.mean(images, 0), mask=None, display=scene.display)
+    assert good >= 45.0 and flipped < 30.0, (good, flipped)
+
+
+def test04_bounce_mapping_on_both_sides_of_the_boundary(scenes_dir):
+    """Mitsuba's max_depth D is Cycles' D - 2 bounces: a glass sphere at D = 3 (refract in, refract out,
+    the environment) agrees with Cycles at 1 bounce; at D = 2 (the exit is cut: the sphere's inside
+    black) with 0 bounces; and Cycles at 1 bounce does not agree with Mitsuba at D = 2. Fails with the
+    mapping off by one either way (D - 1 renders one more scattering than Mitsuba)."""
+    agree, cross = {}, None
+    renders = {}
+    for depth in (2, 3):
+        scene = _scene(scenes_dir, "glass_sphere", 40, max_depth=depth)
+        mask = _mask(scene)
+        renders[depth] = (scene, mask, _mitsuba(scene), _cycles(scene, 64))
+        assert cycles.blender_bounces(depth) == depth - 2
+        agree[depth] = _agreement(scene, renders[depth][2], renders[depth][3], mask)
+    scene, mask, mitsuba_2, _ = renders[2]
+    cross = metrics.psnr(np.mean(mitsuba_2, 0), np.mean(renders[3][3], 0), mask=mask, display=scene.display)
+    for depth, (psnr, floor) in agree.items():
+        assert psnr >= min(floor - metrics.FLOOR_MARGIN_DB, 40.0), (depth, psnr, floor)
+    assert cross < 20.0, cross
+
+
+def test05_a_killed_blender_is_one_line_naming_the_signal(scenes_dir):
+    """Blender killed mid-render (SIGKILL from outside, as the kernel's OOM killer would): one
+    CyclesError line naming the signal, no traceback of Blender's, the caller alive. Fails when a
+    crash escapes as a hang, an unreadable file or a Python traceback."""
+    scene = _scene(scenes_dir, "glass_sphere", 64)
+    killer = threading.Thread(target=_kill_blender_soon, daemon=True)
+    killer.start()
+    with pytest.raises(cycles.CyclesError) as caught:
+        cycles.render(scene, spp=100000, seed=0)
+    message = str(caught.value)
+    assert "SIGKILL" in message and "\n" not in message, message
+
+
+def _kill_blender_soon():
+    for _ in range(200):
+        time.sleep(0.1)
+        found = subprocess.run(["pgrep", "-f", str(cycles.JOB_SCRIPT)], capture_output=True, text=True).stdout.split()
+        if found:
+            time.sleep(1.0)
+            for pid in found:
+                subprocess.run(["kill", "-KILL", pid])
+            return
+
+
+def test06_bad_settings_and_scenes_are_one_line(scenes_dir):
+    """spp 0 and a mix (no glTF material) are refused with one line naming the key, before Blender starts."""
+    scene = _scene(scenes_dir, "sphere_distant", 16)
+    with pytest.raises(InputError, match="spp"):
+        cycles.render(scene, spp=0)
+    mix = load_scene(scenes_dir / "mix_logo.toml")
+    assert "objects[0].material.type" in cycles.unsupported(mix)
+    with pytest.raises(InputError, match="mix"):
+        cycles.render(mix, spp=1)
+
+
+def test07_the_cache_serves_the_same_bits_and_a_new_seed_misses(scenes_dir, tmp_path):
+    """A second call is a hit with the stored image; another seed is a miss with another image (the
+    seed reaches Cycles). Fails when the key leaves out the seed, or the entry is not what was rendered."""
+    scene = _scene(scenes_dir, "sphere_distant", 24)
+    first = cycles.render_cached(scene, spp=8, seed=0, cache_dir=tmp_path)
+    again = cycles.render_cached(scene, spp=8, seed=0, cache_dir=tmp_path)
+    other = cycles.render_cached(scene, spp=8, seed=1, cache_dir=tmp_path)
+    assert not first.hit and again.hit and not other.hit
+    assert np.array_equal(first.image, again.image) and not np.array_equal(first.image, other.image)
+
+
+def test08_combined_floor_against_synthetic_noise(rng):
+    """Two truths with independent Gaussian noise (sd 0.01 and 0.02 on the same image, two seeds each):
+    the PSNR between their means (the display's sRGB-encoded images, as every score) matches
+    :func:`combined_floor` of their floors within 0.3 dB. Fails when the variances do not add (the
+    larger floor alone, or their mean, misses by 1 dB or more here)."""
+    truth = rng.uniform(0.2, 0.8, (128, 128, 3)).astype(np.float32)
+    a = [np.clip(truth + rng.normal(0, 0.01, truth.shape), 0, 1).astype(np.float32) for _ in range(2)]
+    b = [np.clip(truth + rng.normal(0, 0.02, truth.shape), 0, 1).astype(np.float32) for _ in range(2)]
+    floors = [metrics.noise_floor_psnr(x, mask=None) for x in (a, b)]
+    measured = metrics.psnr(np.mean(a, 0), np.mean(b, 0), mask=None)
+    assert abs(measured - metrics.combined_floor(*floors)) < 0.3
+    assert abs(measured - min(floors)) > 0.9 and abs(measured - sum(floors) / 2) > 0.9
+    assert metrics.truths_agree(measured, floors) is True
+    assert metrics.truths_agree(measured - 5.0, floors) is False
+
+
+@pytest.mark.slow
+def test09_glass_ball_agrees(scenes_dir):
+    """The glass ball (glass_sphere, ior 1.5, its labelled grid at infinity as far walls) at >= 45 dB
+    masked against the pixel integral, at 128 px with 256 spp x 2 seeds: Cycles' Glass BSDF (Fresnel,
+    refraction, total internal reflection) and the bounce mapping at the scene's own depth. Fails with
+    a wrong ior, a one-sided glass, a missing internal bounce or the far walls misplaced."""
+    scene = _scene(scenes_dir, "glass_sphere", 128)
+    mask = _mask(scene)
+    psnr, floor = _agreement(scene, _mitsuba(scene, ss=8), _cycles(scene, 256), mask)
+    assert psnr >= 45.0, (psnr, floor)
