@@ -237,8 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--smoothness", type=float, default=None, metavar="W",
                      help="with --texels: the weight of the smoothness prior on the map's correction (default 0.3)")
     fit.add_argument("--out", type=Path, default=None, metavar="DIR",
-                     help="write the fitted values and the scores before and after to DIR/fit.json (--texels: "
-                          "DIR/texels.json and the fitted map, DIR/texels.exr)")
+                     help="write the fitted values and the scores before and after to DIR/fit.json and the "
+                          "fit's page for the viewer, DIR/index.html with its images (--texels: DIR/texels.json, "
+                          "the page and the fitted map, DIR/texels.exr)")
     fit.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")
     fit.add_argument("--quick", action="store_true", help="the report's quick settings (96 px, its reference grid); "
                                                           "else its full ones")
@@ -569,7 +570,8 @@ def _cmd_fit(args) -> int:
     if args.json:
         print(json.dumps(document(result), indent=2, allow_nan=False))
     else:
-        print(line(result) + (f"; wrote {path}" if path is not None else ""))
+        print(line(result) + (f"; wrote {path} and the page {path.parent / 'index.html'}"
+                              if path is not None else ""))
     failures = list(result.errors) if args.texels else \
         [point.error for point in (result.before, result.after, result.default) if point and point.error]
     for error in failures:

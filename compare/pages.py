@@ -23,13 +23,20 @@ from pathlib import Path
 
 import jinja2
 
-from compare.errors import InputError
+from dataclasses import dataclass
+
 import numpy as np
 
-from envmap_core.image_io import srgb8
+from envmap_core.files import write_text
+from envmap_core.image_io import srgb8, write_image
+
+from compare.errors import InputError
+from compare.scoring import display as display_transform
+from compare.scoring import errormaps, metrics
 
 __all__ = ["render_page", "asset", "page_folder", "ms", "fixed", "number", "json_safe",
-           "LINEAR_FORMAT", "LINEAR_FORMAT_DOC", "encode_linear", "decode_linear", "linear_script", "viewer_script"]
+           "LINEAR_FORMAT", "LINEAR_FORMAT_DOC", "encode_linear", "decode_linear", "linear_script", "viewer_script",
+           "ViewerImage", "write_viewer"]
 
 
 def ms(seconds) -> str:
@@ -176,3 +183,76 @@ def linear_script(images) -> str:
              "window.envmapLinear = window.envmapLinear || {};"]
     lines += [f"window.envmapLinear[{json.dumps(key)}] = \"{encode_linear(image)}\";" for key, image in images.items()]
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- a viewer's files
+
+@dataclass(frozen=True, eq=False)
+class ViewerImage:
+    """One image a viewer shows beside its reference.
+
+    key : its files' stem (``<key>.png``, ``<key>.flip.png``, ``<key>.absdiff.png``), file-name safe;
+    label : its button's name; image : linear RGB, float [H, W, 3]; flip : FLIP's error map against the
+    reference, float [H, W] in [0, 1]; scores : :func:`compare.scoring.metrics.score`'s dict (the viewer
+    shows ``psnr_masked`` and ``flip_masked``).
+    """
+    key: str
+    label: str
+    image: np.ndarray
+    flip: np.ndarray
+    scores: dict
+
+
+def write_viewer(folder, image_true, images, *, display, reference_label: str, prefix: str = "") -> tuple[dict, bool]:
+    """Write the files of one viewer (``templates/viewer.html``) into ``folder / prefix``.
+
+    ``reference.png`` and per image ``<key>.png`` (8-bit sRGB, :func:`envmap_core.image_io.write_image`),
+    ``<key>.flip.png`` and ``<key>.absdiff.png`` (:mod:`compare.scoring.errormaps`: FLIP on its fixed
+    scale, |difference| on one scale for the viewer), ``flip.colorbar.png``, ``absdiff.colorbar.png`` and,
+    for an HDR reference or a display other than the default (0 EV, clip), ``linear.js``
+    (:func:`linear_script`, each image keyed by its page path less ``.png``). Every file atomically.
+
+    Parameters
+    ----------
+    folder : path
+        The page's folder (made already).
+    image_true : np.ndarray, float [H, W, 3]
+        The reference, linear RGB.
+    images : sequence of ViewerImage
+    display : envmap_core.scene.Display
+        The scene's display transform (the viewer's "as scored").
+    reference_label : str
+        The reference's button.
+    prefix : str
+        The viewer's folder relative to the page (``""`` or ``"name/"``: the viewer macro's ``prefix``).
+
+    Returns
+    -------
+    (dict, bool)
+        The viewer's entry of the page's data (``items``, ``width``, ``height``, ``display``: what
+        ``report.js`` reads) and whether it ships linear images (the viewer macro's ``linear``).
+    """
+    target = Path(folder) / prefix
+    target.mkdir(parents=True, exist_ok=True)
+    diffs = [errormaps.abs_difference(image_true, view.image) for view in images]
+    vmax = errormaps.absdiff_scale(diffs)
+    write_image(target / "reference.png", image_true)
+    for view, diff in zip(images, diffs):
+        write_image(target / f"{view.key}.png", view.image)
+        errormaps.write_map(target / f"{view.key}.flip.png", view.flip, kind="flip")
+        errormaps.write_map(target / f"{view.key}.absdiff.png", diff, kind="absdiff", vmax=vmax)
+    errormaps.write_colorbar(target / "flip.colorbar.png", kind="flip")
+    errormaps.write_colorbar(target / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
+    # the linear images for an HDR reference or a scene displayed otherwise than the PNGs (0 EV, clip)
+    linear = metrics.is_hdr(image_true) or not display.is_default
+    if linear:
+        write_text(target / "linear.js", linear_script({f"{prefix}reference": image_true,
+                                                        **{f"{prefix}{view.key}": view.image for view in images}}))
+    items = [{"label": reference_label, "src": f"{prefix}reference.png", "flip": None, "absdiff": None,
+              "kind": "reference", "figure": None, "linear": f"{prefix}reference" if linear else None}]
+    items += [{"label": view.label, "src": f"{prefix}{view.key}.png", "flip": f"{prefix}{view.key}.flip.png",
+               "absdiff": f"{prefix}{view.key}.absdiff.png", "kind": "method",
+               "psnr_masked": view.scores.get("psnr_masked"), "flip_masked": view.scores.get("flip_masked"),
+               "figure": None, "linear": f"{prefix}{view.key}" if linear else None} for view in images]
+    height, width = np.asarray(image_true).shape[:2]
+    return {"items": items, "width": width, "height": height, "display": display_transform.to_dict(display)}, linear

@@ -20,6 +20,7 @@ import json
 import math
 
 import drjit as dr
+import imageio.v3 as iio
 import numpy as np
 import pytest
 
@@ -213,13 +214,45 @@ def test05_the_fit_command_prints_and_writes_its_json(tmp_path, capsys, groundtr
     assert rc == 0
     document = json.loads(printed)
     assert json.loads((out / "fit.json").read_text()) == document
-    assert [p.name for p in out.iterdir()] == ["fit.json"]
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]          # no temporary left
     for end in ("before", "after"):
         assert math.isfinite(document[end]["scores"]["psnr_masked"])
     assert document["before"]["params"]["proxy_center"] == "0.3,0,0"
     assert len(document["losses"]) == 4
     fitted = registry.spec("box_projected", document["after"]["params"]).param_dict()
     assert [float(v) for v in fitted["proxy_center"].split(",")] == document["after"]["values"]["proxy_center"]
+
+
+def test05b_the_fit_command_writes_its_page(tmp_path, capsys, groundtruth_cache):
+    """``fit --out DIR`` writes the page for the viewer: index.html naming the fitted values, the truth and
+    the method as configured, fitted and at its defaults as PNGs of the scene's size that decode, each with
+    its error maps, and the fitted image differing from the configured one (the fit moved the centre 0.3
+    units). Compared with the fit's own JSON and the images read back by imageio. The plausible bug: the
+    page showing one image twice (the configured render for the fitted one), a missing error map, or
+    the fitted values left out of the page."""
+    out = tmp_path / "fit"
+    rc = cli.main(["fit", str(SCENES / "room_offset.toml"), "--method", "box_projected", "--param",
+                   "proxy_center=0.3,0,0", "--quick", "--steps", "4", "--out", str(out),
+                   "--cache", str(groundtruth_cache)])
+    capsys.readouterr()
+    assert rc == 0
+    document = json.loads((out / "fit.json").read_text())
+    html = (out / "index.html").read_text()
+    for name, value in document["after"]["params"].items():
+        assert value in html and name in html
+    width = resized(load_scene(SCENES / "room_offset.toml"), QUICK.width).camera.resolution
+    images = {}
+    for key in ("reference", "before", "after", "default"):
+        images[key] = iio.imread(out / f"{key}.png")
+        assert images[key].shape == (width[1], width[0], 3), key
+        assert f'"{key}.png"' in html
+        if key != "reference":
+            for kind in ("flip", "absdiff"):
+                assert iio.imread(out / f"{key}.{kind}.png").shape[:2] == (width[1], width[0])
+    for bar in ("flip.colorbar.png", "absdiff.colorbar.png"):
+        assert iio.imread(out / bar).ndim == 3
+    assert np.any(images["after"] != images["before"])
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
 
 
 @pytest.mark.parametrize("argv,expected", [

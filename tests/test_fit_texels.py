@@ -196,7 +196,8 @@ def test07_flat_mirror_one_map_at_infinity_stays_below_the_box(groundtruth_cache
 def test08_the_texels_command_prints_and_writes(tmp_path, capsys, groundtruth_cache):
     """``fit --texels --json --out DIR`` on flat_mirror (quick, 2 iterations): the printed JSON is the file's,
     with finite scores from both views and the held-out camera named, and the fitted map is written as a
-    horizontal cross of the environment's size. The plausible bug: NaN in the JSON or a map of another size."""
+    horizontal cross of the environment's size, and the page shows both views' images and error maps. The
+    plausible bug: NaN in the JSON, a map of another size, or a view's images missing from the page."""
     out = tmp_path / "texels"
     rc = cli.main(["fit", str(SCENES / "flat_mirror.toml"), "--method", "per_pixel_eye", "--texels", "--quick",
                    "--steps", "2", "--json", "--out", str(out), "--cache", str(groundtruth_cache)])
@@ -209,6 +210,14 @@ def test08_the_texels_command_prints_and_writes(tmp_path, capsys, groundtruth_ca
     assert document["camera"]["degrees"] == HELD_OUT_DEG and len(document["losses"]) == 3
     n = load_scene(SCENES / "flat_mirror.toml").environment.face_size
     assert read_image(out / "texels.exr").shape == (3 * n, 4 * n, 3)
+    # the page: per view the truth, the configured and the texels' renders with their error maps
+    html = (out / "index.html").read_text()
+    for view in ("training", "held_out"):
+        shapes = {read_image(out / view / f"{key}.png").shape for key in ("reference", "configured", "texels")}
+        assert len(shapes) == 1, shapes
+        for key in ("configured", "texels"):
+            assert (out / view / f"{key}.flip.png").is_file() and (out / view / f"{key}.absdiff.png").is_file()
+            assert f'"{view}/{key}.png"' in html
 
 
 def test09_the_padding_taps_refuse_a_map_too_large_to_index():

@@ -25,12 +25,10 @@ from typing import Any
 import numpy as np
 
 from envmap_core.files import write_text
-from envmap_core.image_io import write_image
 
 from compare import pages
 from compare.errors import InputError
-from compare.scoring import display as display_transform
-from compare.scoring import errormaps, metrics
+from compare.scoring import metrics
 
 __all__ = ["write_score_page", "score_document"]
 
@@ -63,31 +61,13 @@ def write_score_page(result, out_dir: str | os.PathLike, *, settings: str) -> Pa
     """
     out_dir = pages.page_folder(out_dir, "the page's folder")
     document = score_document(result, settings=settings)
-    image_true, image_test = result.reference_image, result.image
-    diff = errormaps.abs_difference(image_true, image_test)
-    vmax = errormaps.absdiff_scale([diff])
-    write_image(out_dir / "reference.png", image_true)
-    write_image(out_dir / "image.png", image_test)
-    errormaps.write_map(out_dir / "image.flip.png", result.flip, kind="flip")
-    errormaps.write_map(out_dir / "image.absdiff.png", diff, kind="absdiff", vmax=vmax)
-    errormaps.write_colorbar(out_dir / "flip.colorbar.png", kind="flip")
-    errormaps.write_colorbar(out_dir / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
+    image_true = result.reference_image
     write_text(out_dir / "scores.json", json.dumps(pages.json_safe(document), indent=2, allow_nan=False) + "\n")
-    # the linear images for an HDR reference or a scene displayed otherwise than the PNGs (0 EV, clip)
-    scene_display = result.case.scene.display
+    view = pages.ViewerImage("image", document["label"], result.image, result.flip, document["scores"])
+    entry, linear = pages.write_viewer(out_dir, image_true, [view], display=result.case.scene.display,
+                                       reference_label=f"reference ({result.reference.get('integrator', 'Mitsuba')})")
     hdr = metrics.is_hdr(image_true)
-    linear = hdr or not scene_display.is_default
-    if linear:
-        write_text(out_dir / "linear.js", pages.linear_script({"reference": image_true, "image": image_test}))
-    width, height = result.case.scene.camera.resolution
-    scores = document["scores"]
-    items = [{"label": f"reference ({result.reference.get('integrator', 'Mitsuba')})", "src": "reference.png",
-              "flip": None, "absdiff": None, "kind": "reference", "figure": None, "linear": "reference" if linear else None},
-             {"label": document["label"], "src": "image.png", "flip": "image.flip.png", "absdiff": "image.absdiff.png",
-              "kind": "method", "psnr_masked": scores.get("psnr_masked"), "flip_masked": scores.get("flip_masked"),
-              "figure": None, "linear": "image" if linear else None}]
-    data = {document["scene"]: {"items": items, "width": width, "height": height,
-                                "display": display_transform.to_dict(scene_display)}}
+    data = {document["scene"]: entry}
     html = pages.render_page(
         "compare.engines", "score.html", title=f"{document['label']} on {document['scene']}: scored",
         script=pages.viewer_script(), d=document, scene=result.case.scene,

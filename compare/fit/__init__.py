@@ -10,6 +10,7 @@ method before and after with the case engine, as the report scores it.
 - :mod:`~compare.fit.fit`: the fittable inputs of each method, the fit itself and its JSON;
 - :mod:`~compare.fit.texels`: the texel ceiling, the cube map's texels fitted with the lookup fixed and
   scored from a held-out camera;
+- :mod:`~compare.fit.page`: a fit's page for the viewer (the truth, as configured, as fitted, the error maps);
 - :mod:`~compare.fit.cache`: fits kept by content, as the references are;
 - :mod:`~compare.fit.ceilings`: the report's ceiling table (as configured, fitted, the texel ceiling).
 """

@@ -19,7 +19,8 @@ Pipeline
    order, so with two threads their last bits differed run to run and Adam's path with them
    (room_offset's test fit ended at 35.6, 29.3 or 27.6 dB in three runs); on one thread it repeats.
 3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
-   scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
+   scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores, with
+   their FLIP maps and renders kept for the fit's page (:mod:`compare.fit.page`, ``fit --out DIR``).
 
 The loss
 --------
@@ -80,13 +81,14 @@ from envmap_core.files import write_text
 from envmap_core.methods import MethodError, MethodSpec
 from envmap_core.methods.proxy import ProxyBox, format_vector, proxy_values
 from envmap_core.render import Renderer
-from envmap_core.scene import Scene
+from envmap_core.scene import Display, Scene
 
 from compare import pages
 from compare.engine import plans
 from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
+from compare.fit import page
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from compare.scoring import display as display_transform
 
@@ -215,12 +217,15 @@ class FitPoint:
 
     method : the MethodSpec scored; values : the fitted inputs' numbers (``{"proxy_center": [x, y, z],
     ...}``); scores : :func:`compare.scoring.metrics.score`'s dict (``psnr_masked``, ...); error :
-    the case's one-line error where it failed, else None.
+    the case's one-line error where it failed, else None; image : its linear render, float32 [H, W, 3],
+    and flip : its FLIP error map, float32 [H, W] (the page's; None where the case failed).
     """
     method: MethodSpec
     values: dict[str, list[float]]
     scores: dict[str, float]
     error: str | None = None
+    image: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    flip: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def to_dict(self, names) -> dict[str, Any]:
         params = self.method.param_dict()
@@ -232,7 +237,8 @@ class FitPoint:
 class FitResult:
     """A fit: the method as configured (``before``), as fitted (``after``) and at its defaults
     (``default``, None where it was configured so), the loss per step (float, :data:`LOSS`), the
-    reference's identity (``reference``: its info), the settings and the fit's seconds."""
+    reference's identity (``reference``: its info), the settings, the fit's seconds and the truth the
+    points were scored against (``truth``, linear float32 [H, W, 3], and the scene's ``display``: the page's)."""
     scene: str
     names: tuple[str, ...]
     before: FitPoint
@@ -242,6 +248,8 @@ class FitResult:
     reference: dict[str, Any]
     settings: dict[str, Any]
     seconds: float
+    truth: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    display: Display | None = None
 
 
 # ---------------------------------------------------------------------------- the fit
@@ -416,12 +424,14 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     if default == method:
         del points["default"]
     specs = tuple(dict.fromkeys(spec for spec, _ in points.values()))
-    cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs))
+    cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs), flip_map=True)
              if c.fresnel in (None, FRESNEL)]
     results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir,
                                                             case_cache=case_cache))}
-    made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
+    made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error,
+                           results[spec].image, results[spec].flip)
             for name, (spec, values) in points.items()}
+    truth_scored = next((r.reference_image for r in results.values() if r.reference_image is not None), None)
     fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": settings.ss,
                     "descent": {"width": fitted_scene.camera.resolution[0], "ss": case.ss}, "fresnel": FRESNEL,
                     "steps": steps, "rate": rate, "loss": LOSS,
@@ -429,7 +439,7 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
                                  "schedule to 2% of the rate, the lowest loss's x"}
     return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
                      {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
-                     time.perf_counter() - started)
+                     time.perf_counter() - started, truth_scored, scene.display)
 
 
 _GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness"}
@@ -450,14 +460,22 @@ def fit_document(result: FitResult) -> dict[str, Any]:
 
 
 def write_fit(result: FitResult, out_dir: str | os.PathLike) -> Path:
-    """Write :func:`fit_document` to ``out_dir/fit.json`` atomically (the folder made); its path back."""
+    """Write the fit's page (:func:`compare.fit.page.write_fit_page`: its images, then ``index.html``; where
+    the result holds its images) and :func:`fit_document` to ``out_dir/fit.json``, last, every file
+    atomically (the folder made); the JSON's path back."""
     folder = Path(out_dir)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
+    document = fit_document(result)
+    if result.truth is not None:
+        points = {name: point for name, point in (("before", result.before), ("after", result.after),
+                                                   ("default", result.default)) if point is not None}
+        page.write_fit_page(folder, document, result.truth, {name: (p.image, p.flip) for name, p in points.items()},
+                            display=result.display)
     path = folder / "fit.json"
-    write_text(path, json.dumps(fit_document(result), indent=2, allow_nan=False) + "\n")
+    write_text(path, json.dumps(document, indent=2, allow_nan=False) + "\n")
     return path
 
 

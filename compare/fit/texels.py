@@ -101,13 +101,14 @@ from envmap_core.files import write_text
 from envmap_core.image_io import write_image
 from envmap_core.methods import MethodError, MethodSpec
 from envmap_core.render import Renderer
-from envmap_core.scene import Scene, SceneError, with_overrides
+from envmap_core.scene import Display, Scene, SceneError, with_overrides
 
 from compare import pages
 from compare.engine import plans
 from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
+from compare.fit import page
 from compare.fit.fit import FRESNEL, LOSS, display_weights, fit_case, one_thread
 
 __all__ = ["TEXEL_METHODS", "HELD_OUT_DEG", "MIN_HELD_OUT_COVERAGE", "SMOOTHNESS", "TEXEL_STEPS", "SOLVER",
@@ -264,7 +265,10 @@ class TexelCeiling:
     ``{"configured": scores, "texels": scores}`` (:func:`compare.scoring.metrics.score`'s dicts);
     errors : the one-line errors of cases that failed; losses : the loss at the start and after each
     iteration; faces : the fitted map, float32 [6, N, N, 3]; camera : the held-out camera (``origin``,
-    ``target``, ``degrees``); reference : the training truth's info; settings; seconds.
+    ``target``, ``degrees``); reference : the training truth's info; settings; seconds; views : per view
+    (``"training"``, ``"held_out"``) its truth (linear float32 [H, W, 3]) and ``{"configured": (image,
+    flip), "texels": (image, flip)}`` (the renders and their FLIP maps, None for a failed case: the page's);
+    display : the scene's display transform.
     """
     scene: str
     method: MethodSpec
@@ -276,6 +280,8 @@ class TexelCeiling:
     reference: dict[str, Any]
     settings: dict[str, Any]
     seconds: float
+    views: dict[str, tuple[np.ndarray, dict[str, tuple]]] | None = None
+    display: Display | None = None
 
 
 # ---------------------------------------------------------------------------- the fit
@@ -456,13 +462,16 @@ def fit_texels(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     def image(view: Scene) -> np.ndarray:
         return Renderer(view, cubemap=fitted).render(method, ss=case.ss, fresnel=FRESNEL).image
 
-    cases = [case, plans.image_case(scene, image(scene), settings, label="texels"),
-             dataclasses.replace(held_case, id=f"{held_case.id} (held-out view)"),
+    cases = [dataclasses.replace(case, flip_map=True), plans.image_case(scene, image(scene), settings, label="texels"),
+             dataclasses.replace(held_case, id=f"{held_case.id} (held-out view)", flip_map=True),
              plans.image_case(held, image(held), settings, label="texels (held-out view)")]
     results = run_cases(cases, use_cache=use_cache, cache_dir=cache_dir, case_cache=case_cache)
     scores = {view: {"configured": dict(results[k].scores), "texels": dict(results[k + 1].scores)}
               for view, k in (("training", 0), ("held_out", 2))}
     errors = tuple(f"{r.case.id}: {r.error}" for r in results if not r.ok)
+    views = {view: (results[k].reference_image, {"configured": (results[k].image, results[k].flip),
+                                                 "texels": (results[k + 1].image, results[k + 1].flip)})
+             for view, k in (("training", 0), ("held_out", 2)) if results[k].reference_image is not None}
     camera = {"origin": list(held.camera.origin), "target": list(held.camera.target), "degrees": degrees,
               "rule": "the scene's camera orbited about the vertical (its up) through its target"}
     fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss,
@@ -472,7 +481,7 @@ def fit_texels(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
                     "negative_texels": int(np.count_nonzero(faces < 0)), "texels": int(faces.size)}
     return TexelCeiling(scene.name, method, scores, errors, tuple(losses), faces, camera,
                         {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
-                        time.perf_counter() - started)
+                        time.perf_counter() - started, views, scene.display)
 
 
 # ---------------------------------------------------------------------------- output
@@ -489,17 +498,21 @@ def texel_document(result: TexelCeiling) -> dict[str, Any]:
 
 
 def write_texels(result: TexelCeiling, out_dir: str | os.PathLike) -> Path:
-    """Write :func:`texel_document` to ``out_dir/texels.json`` and the fitted map as a horizontal cross
-    (:meth:`envmap_core.cubemap.CubeMap.to_cross`, linear float) to ``out_dir/texels.exr``, atomically
-    (the folder made); the JSON's path back."""
+    """Write the fitted map as a horizontal cross (:meth:`envmap_core.cubemap.CubeMap.to_cross`, linear
+    float) to ``out_dir/texels.exr``, the fit's page (:func:`compare.fit.page.write_texels_page`, where the
+    result holds its images) and :func:`texel_document` to ``out_dir/texels.json``, last, every file
+    atomically (the folder made); the JSON's path back."""
     folder = Path(out_dir)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
     write_image(folder / "texels.exr", CubeMap(result.faces).to_cross())
+    document = texel_document(result)
+    if result.views:
+        page.write_texels_page(folder, document, result.views, display=result.display)
     path = folder / "texels.json"
-    write_text(path, json.dumps(texel_document(result), indent=2, allow_nan=False) + "\n")
+    write_text(path, json.dumps(document, indent=2, allow_nan=False) + "\n")
     return path
 
 
