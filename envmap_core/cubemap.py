@@ -67,7 +67,7 @@ from .backend import backend, to_device, to_numpy
 __all__ = [
     "FACE_NAMES", "CubeMap",
     "direction_to_face_uv", "face_uv_to_direction", "direction_to_face_uv_dr", "face_axes",
-    "texel_centres", "texel_directions",
+    "texel_centres", "texel_directions", "padding_taps",
     "direction_to_equirect_uv", "equirect_uv_to_direction",
     "bilinear_footprint_dr", "bilinear_dr",
 ]
@@ -287,23 +287,52 @@ def _texel_index(u: np.ndarray, n: int) -> np.ndarray:
     return np.minimum(np.floor(u * n).astype(np.int64), n - 1)
 
 
-def _pad_faces(faces: np.ndarray) -> np.ndarray:
-    """Faces [6, N, N, C] with a 1-texel border from the neighbouring faces: [6, N+2, N+2, C]."""
-    n = faces.shape[1]
-    padded = np.zeros((6, n + 2, n + 2, faces.shape[3]), dtype=np.float32)
-    padded[:, 1:-1, 1:-1] = faces
+@functools.cache
+def padding_taps(face_size: int) -> np.ndarray:
+    """The seamless padding rule as indices: where each texel of the padded faces comes from.
+
+    Returns
+    -------
+    np.ndarray, int64 [6, N+2, N+2, 3], read-only
+        Indices into the faces raveled over (face, row, column), ``[6 N N]``: a padded texel is the
+        mean of its 3 taps. Inside a face the 3 are the texel itself; a border texel (corners excluded)
+        names 3 times the texel of the neighbouring face hit by its centre's direction; a border corner
+        names the 3 texels meeting at the cube corner: the face's inner corner texel, then the border
+        texels beside the corner in its row and in its column (:attr:`CubeMap.padded_faces` sums them
+        in that order).
+    """
+    n = int(face_size)
+    index = np.zeros((6, n + 2, n + 2), dtype=np.int64)
+    index[:, 1:-1, 1:-1] = np.arange(6 * n * n, dtype=np.int64).reshape(6, n, n)
     # border texels (corners excluded): the texel hit by their centre's direction
     ring = np.zeros((n + 2, n + 2), dtype=bool)
     ring[[0, -1], 1:-1] = ring[1:-1, [0, -1]] = True
     face, row, col = np.nonzero(np.broadcast_to(ring, (6, n + 2, n + 2)))
     d = face_uv_to_direction(face, (col - 0.5) / n, (row - 0.5) / n)
     other, u, v = direction_to_face_uv(d)
-    padded[face, row, col] = faces[other, _texel_index(v, n), _texel_index(u, n)]
-    # border corners: mean of the 3 texels meeting at the cube corner
+    index[face, row, col] = (other * n + _texel_index(v, n)) * n + _texel_index(u, n)
+    taps = np.repeat(index[..., None], 3, axis=-1)
+    # border corners: the 3 texels meeting at the cube corner
     for corner, inner in ((0, 1), (n + 1, n)):
         for corner_col, inner_col in ((0, 1), (n + 1, n)):
-            padded[:, corner, corner_col] = (padded[:, inner, inner_col] + padded[:, corner, inner_col]
-                                             + padded[:, inner, corner_col]) / 3
+            taps[:, corner, corner_col] = np.stack([index[:, inner, inner_col], index[:, corner, inner_col],
+                                                    index[:, inner, corner_col]], axis=-1)
+    taps.flags.writeable = False
+    return taps
+
+
+def _pad_faces(faces: np.ndarray) -> np.ndarray:
+    """Faces [6, N, N, C] with a 1-texel border from the neighbouring faces (:func:`padding_taps`):
+    float32 [6, N+2, N+2, C]."""
+    n, channels = faces.shape[1], faces.shape[3]
+    flat = np.asarray(faces, dtype=np.float32).reshape(-1, channels)
+    taps = padding_taps(n)
+    padded = flat[taps[..., 0]]
+    # border corners: mean of the 3 texels meeting at the cube corner
+    for corner in (0, n + 1):
+        for corner_col in (0, n + 1):
+            first, second, third = (flat[taps[:, corner, corner_col, k]] for k in range(3))
+            padded[:, corner, corner_col] = (first + second + third) / 3
     return padded
 
 

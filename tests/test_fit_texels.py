@@ -59,7 +59,7 @@ def unravel(index: int, n: int) -> tuple[int, int, int]:
 def test01_the_fits_padding_is_the_cube_maps(n, rng):
     """The padding the fit renders through (drjit gathers of :func:`padding_taps`) against the cube map's
     own numpy padding of random faces, border corners included. The plausible bug: a corner's three taps
-    wrong (the corners are the one part not read off the cube map's padding), or a channel offset."""
+    summed in another order than the cube map's padding, or a channel offset."""
     faces = rng.uniform(0.0, 2.0, (6, n, n, 3)).astype(np.float32)
     padded = np.array(pad_faces_dr(backend().Float(faces.ravel()), n)).reshape(6, n + 2, n + 2, 3)
     np.testing.assert_allclose(padded, CubeMap(faces).padded_faces, rtol=1e-6, atol=1e-7)
@@ -221,6 +221,6 @@ def test08_the_texels_command_prints_and_writes(tmp_path, capsys, groundtruth_ca
 
 
 def test09_the_padding_taps_refuse_a_map_too_large_to_index():
-    """Texel indices are read off float32 padding: a map of 2^24 texels or more is refused in one line."""
+    """The texel fit's size limit: a map of 2^24 texels or more is refused in one line."""
     with pytest.raises(InputError, match="face_size 1673: too large"):
         padding_taps(1673)

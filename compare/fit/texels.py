@@ -52,7 +52,7 @@ The smoothness prior
 --------------------
 :data:`SMOOTHNESS` times ``sum |d_a - d_b|^2`` over the pairs of neighbouring texels (:func:`texel_pairs`:
 right and lower neighbours within each face, and across each of the cube's 12 seams a face's edge
-texel and the neighbour face's, as the seamless filter pairs them, :attr:`envmap_core.cubemap.CubeMap.padded_faces`),
+texel and the neighbour face's, as the seamless filter pairs them, :func:`envmap_core.cubemap.padding_taps`),
 where ``d = x - x_environment`` is the fit's *correction* of the environment's map, divided like the
 squared error by the number of masked pixel values: the weight of one pair's squared difference
 against one pixel's squared error. A correction that must be smooth cannot paint single pixels into
@@ -96,6 +96,7 @@ from scipy import sparse
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable
 from envmap_core.cubemap import CubeMap, bilinear_dr, direction_to_face_uv_dr
+from envmap_core.cubemap import padding_taps as cubemap_padding_taps
 from envmap_core.environment import environment_cubemap
 from envmap_core.files import write_text
 from envmap_core.image_io import write_image
@@ -154,35 +155,19 @@ def held_out_view(scene: Scene, degrees: float = HELD_OUT_DEG) -> Scene:
 # ---------------------------------------------------------------------------- the cube map's texels
 
 def _index_limit(face_size: int) -> None:
+    """The fit's size limit: fewer than 2^24 texels per channel (the host copies, the prior's sparse
+    Laplacian and the device's gather indices grow with them)."""
     if 6 * face_size * face_size >= 2 ** 24:
         raise InputError(f"texels: face_size {face_size}: too large for the texel fit (at most 1672)")
 
 
-@functools.cache
 def padding_taps(face_size: int) -> np.ndarray:
-    """Where each texel of the padded faces comes from, read off the cube map's own padding.
-
-    Returns
-    -------
-    np.ndarray, int64 [6, N+2, N+2, 3], read-only
-        Indices into the faces raveled over (face, row, column), ``[6 N N]``: a padded texel is the
-        mean of its 3 taps. Inside a face and on its border the 3 are one texel: the
-        :attr:`~envmap_core.cubemap.CubeMap.padded_faces` of a map holding each texel's index (exact
-        in float32 below 2^24 texels). A border corner, which the padding makes the mean of the 3
-        texels meeting at the cube's corner, names the inner corner texel and its two border neighbours'
-        taps (pinned against the padding of random faces, tests/test_fit_texels.py).
-    """
+    """The cube map's seamless padding as taps (:func:`envmap_core.cubemap.padding_taps`: int64
+    [6, N+2, N+2, 3], indices into the faces raveled over (face, row, column), a padded texel the mean
+    of its 3), for a map the fit can index (InputError for ``6 N^2 >= 2^24`` texels)."""
     n = int(face_size)
     _index_limit(n)
-    index = np.arange(6 * n * n, dtype=np.float32).reshape(6, n, n, 1)
-    copied = np.rint(CubeMap(index).padded_faces[..., 0]).astype(np.int64)
-    taps = np.repeat(copied[..., None], 3, axis=-1)
-    for corner, inner in ((0, 1), (n + 1, n)):
-        for corner_col, inner_col in ((0, 1), (n + 1, n)):
-            taps[:, corner, corner_col] = np.stack([copied[:, inner, inner_col], copied[:, corner, inner_col],
-                                                    copied[:, inner, corner_col]], axis=-1)
-    taps.flags.writeable = False
-    return taps
+    return cubemap_padding_taps(n)
 
 
 def pad_faces_dr(faces, face_size: int):
