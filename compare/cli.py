@@ -219,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
                                   "fit scenes/flat_mirror.toml --method per_pixel_eye --texels --quick"))
     fit.add_argument("scene", type=Path, help="the scene file (TOML)")
     fit.add_argument("--method", required=True, metavar="METHOD",
-                     help="the method to fit (box_projected, glossy_box, refract_thin; with --texels "
+                     help="the method to fit (box_projected, glossy_box, refract_thin, distance_map; with --texels "
                           "constant_eye, per_pixel_eye, box_projected), or package.module:attr")
     fit.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                      help="a parameter of the method as configured, where the fit starts (repeatable), e.g. "

@@ -28,7 +28,7 @@ from compare import cli
 from compare.engine import plans
 from compare.engine.run import run_cases
 from compare.engine.selection import QUICK, resized
-from compare.fit import DISPLAY_FLOOR, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
+from compare.fit import CENTRAL_DIFFERENCES, DISPLAY_FLOOR, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable, to_device
@@ -373,3 +373,21 @@ def test15_a_value_the_display_clips_hardly_counts():
     np.testing.assert_array_equal(display_weights(truth, mask), [[1.0, DISPLAY_FLOOR, 1.0], [0.0, 0.0, 0.0]])
     darker = Display(exposure=-2.0)
     np.testing.assert_array_equal(display_weights(truth, np.ones((1, 2), bool), darker), np.ones((2, 3)))
+
+
+def test16_distance_maps_reference_point_comes_back_by_central_differences(groundtruth_cache):
+    """room_furniture's distance_map with its reference point moved 0.3 bounding radii along x off the
+    sphere's centre (the default, offset 0, where the probe sees the pillar and the table as the sphere
+    does): the fit by central differences (no gradient reaches the probes' capture) moves it back towards
+    the default and its score does not fall, scored by the case engine. Small probes (face_size 64) and 6
+    steps keep it quick. The plausible bug: a difference of the wrong sign (the offset moving away), the
+    probes of one offset reused for another (a zero gradient), or the fit reporting a worse point than its
+    start."""
+    scene = load_scene(SCENES / "room_furniture.toml")
+    configured = registry.spec("distance_map", {"offset_x": "0.3", "face_size": "64"})
+    result = fit_method(scene, configured, QUICK, steps=6, cache_dir=groundtruth_cache)
+    assert result.settings["gradient"] == CENTRAL_DIFFERENCES
+    assert len(result.losses) == 6 and len(set(result.losses)) > 1          # the point moved
+    assert abs(result.after.values["offset_x"][0]) < 0.3 - 0.02, result.after.values
+    assert result.after.scores["psnr_masked"] >= result.before.scores["psnr_masked"] - 1e-9
+    assert result.default is not None and result.default.method.param_dict()["offset_x"] == 0.0

@@ -2,7 +2,8 @@
 
 For every method the report measures that has fittable inputs (:data:`compare.fit.fit.FITTABLE`) and
 renders the scene (a row of the report), a row: its masked PSNR as configured and with its inputs
-fitted (:func:`compare.fit.fit.fit_method`, :data:`REPORT_STEPS` Adam steps), both scored at the
+fitted (:func:`compare.fit.fit.fit_method`, :data:`REPORT_STEPS` Adam steps, :data:`DIFFERENCE_STEPS`
+for distance_map's reference point, whose gradient is central differences), both scored at the
 report's settings, and, for a method whose lookups read the environment's cube map itself
 (:data:`compare.fit.texels.TEXEL_METHODS`), its texel ceiling (:func:`compare.fit.texels.fit_texels`,
 :data:`~compare.fit.texels.TEXEL_STEPS` iterations), scored from the training and the held-out camera.
@@ -18,7 +19,9 @@ documents back and fits nothing. The rows are plain data (``metrics.json``'s ``c
 2 shared cores over the 16 shipped scenes (32 rows, 16 texel ceilings), every truth already rendered:
 the quick report's fits 106 s, the full report's 203 s (its fitted points scored at 192 px, 4 x 4);
 nothing changed, 0 s. The first run also renders the held-out truths (the quick report's fits took
-191 s then, with a slower prior since replaced).
+191 s then, with a slower prior since replaced). Those figures predate distance_map's rows (one per scene it
+renders, all 16): at :data:`DIFFERENCE_STEPS` each adds about 2 s a step on room_furniture, the probes'
+captures.
 """
 
 from __future__ import annotations
@@ -35,13 +38,16 @@ from envmap_core.scene import Scene
 from compare.engine.selection import QUICK, ReportSettings, method_variants, resized
 from compare.errors import InputError
 from compare.fit import cache
-from compare.fit.fit import FITTABLE, RATE, fit_case, fit_document, fit_method
+from compare.fit.fit import CENTRAL_DIFFERENCES, FITTABLE, RATE, fit_case, fit_document, fit_method
 from compare.fit.texels import HELD_OUT_DEG, SMOOTHNESS, TEXEL_METHODS, TEXEL_STEPS, fit_texels, texel_document
 
-__all__ = ["REPORT_STEPS", "quick_settings", "scene_ceilings"]
+__all__ = ["REPORT_STEPS", "DIFFERENCE_STEPS", "quick_settings", "scene_ceilings"]
 
 #: Adam steps of the report's fits: few, so that the report stays quick (the ``fit`` command's are 250).
 REPORT_STEPS = {"full": 60, "quick": 20}
+#: Adam steps of the report's fits by central differences (distance_map's reference point): a step renders
+#: 7 frames, each capturing its probes (room_furniture at the quick settings: about 2 s a step).
+DIFFERENCE_STEPS = {"full": 8, "quick": 4}
 
 
 def quick_settings(settings: ReportSettings) -> ReportSettings:
@@ -80,6 +86,7 @@ def _inputs_row(scene: Scene, method: MethodSpec, settings: ReportSettings, step
         return {"error": document["error"], "cached": cached}
     return {"configured": _psnr(document["before"]["scores"]), "fitted": _psnr(document["after"]["scores"]),
             "inputs": list(document["after"]["params"]), "fitted_params": document["after"]["params"],
+            "gradient": document["settings"].get("gradient"),
             "steps": steps, "descent": document["settings"]["descent"], "seconds": document["seconds"], "cached": cached}
 
 
@@ -145,12 +152,14 @@ def scene_ceilings(scene: Scene, settings: ReportSettings, *, use_cache: bool = 
     started = time.perf_counter()
     scene = resized(scene, settings.width)
     options = {"use_cache": use_cache, "cache_dir": cache_dir, "case_cache": case_cache, "fit_cache": fit_cache}
-    steps = REPORT_STEPS["quick" if settings.quick else "full"]
+    speed = "quick" if settings.quick else "full"
     rows = []
     # the report's rows of the scene (its method variants), once per method
     for method in dict.fromkeys(m for m, _ in method_variants(scene, settings.chosen_methods())):
         if method.name not in FITTABLE or fit_case(scene, method, settings) is None:
             continue
+        steps = (DIFFERENCE_STEPS if FITTABLE[method.name].gradient_rule == CENTRAL_DIFFERENCES
+                 else REPORT_STEPS)[speed]
         fit = _inputs_row(scene, method, settings, steps, options)
         texels = _texels_row(scene, method, settings, options) if method.name in TEXEL_METHODS else None
         rows.append({"method": method.name, "label": method.label, "params": method.param_dict(),

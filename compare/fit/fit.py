@@ -54,9 +54,19 @@ Fittable inputs
     is a hundredth of a glass object's own thickness, several e-foldings away). Rounded to
     :data:`SIGNIFICANT` significant digits.
 
+``distance_map``
+    The reference point of its probes (:mod:`envmap_core.methods.distance`): ``x = (offset_x, offset_y,
+    offset_z)``, in bounding radii, learning rate :data:`OFFSET_RATE` times ``rate``, kept inside the
+    parameters' ranges. Moving it moves the probes, which the method's ``prepare`` captures and reads
+    back (a render per probe), so no gradient reaches it through the frame: the descent's gradient is
+    **central differences** (:data:`CENTRAL_DIFFERENCES`, half step :data:`OFFSET_STEP`; 7 plain frames a
+    step, each capturing its probes), the same Adam and schedule otherwise; the JSON's
+    ``settings.gradient`` says which gradient a fit used. On room_furniture at the quick settings, offset_x
+    0.3 as configured, 10 steps: 31.41 -> 34.03 dB (the default point 32.72 dB: the centre is not the best
+    point), about 2 s a step.
+
 The fitted values are rounded before they are scored (the values the JSON gives, ``--param``
-ready). ``distance_map``'s reference point is not fitted: it moves the probes, which its ``prepare``
-captures and reads back (a render per probe), so no gradient reaches it through the frame.
+ready).
 The cube map's texels themselves, the lookup fixed, are :mod:`compare.fit.texels`' (the texel ceiling).
 """
 
@@ -93,7 +103,8 @@ from compare.fit.adam import adam_start, adam_step, cosine_rate
 from compare.scoring import display as display_transform
 
 __all__ = ["one_thread", "LOSS", "DISPLAY_FLOOR", "display_weights", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE",
-           "THICKNESS_RATE", "ProxyInputs", "ThicknessInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
+           "THICKNESS_RATE", "OFFSET_RATE", "OFFSET_STEP", "AUTOMATIC", "CENTRAL_DIFFERENCES", "ProxyInputs",
+           "ThicknessInputs", "OffsetInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
            "fit_document", "format_fit", "write_fit"]
 
 LOSS = ("masked MSE of linear RGB (the reference's object mask) over the values the display shows (a value the "
@@ -105,6 +116,11 @@ FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted an
 STEPS = 250         # Adam steps
 RATE = 0.06         # Adam's first learning rate (per parameter: see the module docstring)
 THICKNESS_RATE = 4.0    # a log thickness's learning rate, in units of RATE
+OFFSET_RATE = 1.0       # a reference point offset's learning rate (bounding radii), in units of RATE
+OFFSET_STEP = 0.02      # the central differences' half step of a reference point offset (bounding radii)
+AUTOMATIC = "automatic differentiation (drjit, reverse mode through the renderer's frame)"
+CENTRAL_DIFFERENCES = ("central differences (two renders per input, the probes captured anew each; no "
+                       "gradient reaches the probes' capture)")
 
 
 # ---------------------------------------------------------------------------- fittable inputs
@@ -115,6 +131,7 @@ class ProxyInputs:
     ``(cx, cy, cz, ln hx, ln hy, ln hz)`` (world units)."""
     names: tuple[str, ...] = ("proxy_center", "proxy_half_size")
     groups: tuple[int, ...] = (0, 0, 0, 1, 1, 1)     # Adam's second-moment groups: the centre, the half sizes
+    gradient_rule: str = AUTOMATIC
 
     def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
         """``x`` of the configured parameters (``"environment"``: the environment's box)."""
@@ -161,6 +178,7 @@ class ThicknessInputs:
     (world units). Its methods' interface is :class:`ProxyInputs`'."""
     names: tuple[str, ...] = ("thickness",)
     groups: tuple[int, ...] = (0,)
+    gradient_rule: str = AUTOMATIC
 
     def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
         """``x`` of the configured thickness (which must be given: > 0)."""
@@ -194,14 +212,51 @@ class ThicknessInputs:
         return np.array([THICKNESS_RATE * rate])
 
 
+@dataclass(frozen=True)
+class OffsetInputs:
+    """``distance_map``'s reference point as the fit's vector ``x``, float64 [3]: ``(offset_x, offset_y,
+    offset_z)``, the point's offset from each probed object's bounding-box centre in bounding radii
+    (:func:`envmap_core.methods.distance.reference_point`). No gradient reaches it through the frame (the
+    probes are captured and read back in ``prepare``): its gradient is :data:`CENTRAL_DIFFERENCES`'
+    (:func:`_descend_by_differences`)."""
+    names: tuple[str, ...] = ("offset_x", "offset_y", "offset_z")
+    groups: tuple[int, ...] = (0, 0, 0)
+    gradient_rule: str = CENTRAL_DIFFERENCES
+    step: float = OFFSET_STEP
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured offsets."""
+        params = method.param_dict()
+        return np.array([float(params[name]) for name in self.names])
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The offsets at ``x``, rounded to :data:`DIGITS` decimals (bounding radii)."""
+        return {name: [round(float(v), DIGITS)] for name, v in zip(self.names, x)}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameters' values at ``x`` (rounded, or ``exact``: as the fit renders them)."""
+        return {name: repr(float(v) if exact else round(float(v), DIGITS)) for name, v in zip(self.names, x)}
+
+    def bounds(self, method: MethodSpec) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets' declared ranges (each Param's minimum and maximum): the descent stays inside."""
+        declared = {p.name: p for p in method.method.params}
+        return (np.array([declared[name].minimum for name in self.names], np.float64),
+                np.array([declared[name].maximum for name in self.names], np.float64))
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """The first learning rate of each offset: :data:`OFFSET_RATE` times ``rate`` (bounding radii)."""
+        return np.full(3, OFFSET_RATE * rate)
+
+
 PROXY = ProxyInputs()
 THICKNESS = ThicknessInputs()
+OFFSET = OffsetInputs()
 
 #: The methods the fit knows the inputs of.
-FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS}
+FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS, "distance_map": OFFSET}
 
 
-def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs:
+def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs | OffsetInputs:
     """The fittable inputs of ``method``; InputError for a method the fit does not know."""
     if method.name not in FITTABLE:
         raise InputError(f"fit: --method {method.name}: no fittable inputs (the fit knows "
@@ -326,10 +381,52 @@ def one_thread():
         dr.set_thread_count(before)
 
 
-def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs, truth: np.ndarray,
-             mask: np.ndarray, ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
+def _descend_by_differences(scene: Scene, method: MethodSpec, inputs: OffsetInputs, truth: np.ndarray,
+                            mask: np.ndarray, ss: int, steps: int, rate: float,
+                            progress: Callable[[int, float], None] | None):
+    """:func:`_descend` for inputs no gradient reaches: Adam on the central differences of the loss, ``(L(x + h
+    e_k) - L(x - h e_k)) / 2 h`` with ``h = inputs.step``, each a plain frame (its probes captured anew:
+    ``1 + 2 len(x)`` frames a step, on a renderer of its own, whose captures go with it), ``x`` kept inside
+    the inputs' declared ranges. The same (x, losses) as :func:`_descend`."""
+    x = inputs.start(method, scene)
+    rates, groups = inputs.rates(x, rate), inputs.groups
+    low, high = inputs.bounds(method)
+    state = adam_start(len(x))
+    count = 3.0 * float(mask.sum())
+    weight = display_weights(truth, mask, scene.display)
+    truth_rgb = np.asarray(truth, np.float64).reshape(-1, 3)
+
+    def loss_of(renderer, spec):
+        image = renderer.render(spec, ss=ss, fresnel=FRESNEL).image
+        return float(np.sum(weight * np.square(np.asarray(image, np.float64).reshape(-1, 3) - truth_rgb)) / count)
+
+    def spec_at(point):
+        return registry.spec(method, inputs.params(point, exact=True))
+
+    losses, best = [], (math.inf, x)
+    if spec_at(x) != method:
+        best = (loss_of(Renderer(scene), method), None)
+    for step in range(steps):
+        renderer = Renderer(scene)
+        losses.append(loss_of(renderer, spec_at(x)))
+        best = min(best, (losses[-1], x), key=lambda pair: pair[0])
+        steps_k = np.eye(len(x)) * inputs.step
+        gradient = np.array([(loss_of(renderer, spec_at(x + e)) - loss_of(renderer, spec_at(x - e))) / (2 * inputs.step)
+                             for e in steps_k])
+        x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps), groups=groups)
+        x = np.clip(x, low, high)
+        if progress is not None:
+            progress(step, losses[-1])
+    return best[1], losses
+
+
+def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs | OffsetInputs,
+             truth: np.ndarray, mask: np.ndarray, ss: int, steps: int, rate: float,
+             progress: Callable[[int, float], None] | None):
     """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, None where that is the configuration
     itself; the loss at each step)."""
+    if inputs.gradient_rule == CENTRAL_DIFFERENCES:
+        return _descend_by_differences(scene, method, inputs, truth, mask, ss, steps, rate, progress)
     x = inputs.start(method, scene)
     rates, groups = inputs.rates(x, rate), inputs.groups
     state = adam_start(len(x))
@@ -434,7 +531,7 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     truth_scored = next((r.reference_image for r in results.values() if r.reference_image is not None), None)
     fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": settings.ss,
                     "descent": {"width": fitted_scene.camera.resolution[0], "ss": case.ss}, "fresnel": FRESNEL,
-                    "steps": steps, "rate": rate, "loss": LOSS,
+                    "steps": steps, "rate": rate, "loss": LOSS, "gradient": inputs.gradient_rule,
                     "optimizer": "adam (one second moment per group: " + _GROUPS[inputs.names] + "), cosine "
                                  "schedule to 2% of the rate, the lowest loss's x"}
     return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
@@ -442,7 +539,8 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
                      time.perf_counter() - started, truth_scored, scene.display)
 
 
-_GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness"}
+_GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness",
+           OFFSET.names: "the reference point's offsets"}
 
 
 # ---------------------------------------------------------------------------- output
