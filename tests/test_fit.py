@@ -28,7 +28,7 @@ from compare import cli
 from compare.engine import plans
 from compare.engine.run import run_cases
 from compare.engine.selection import QUICK, resized
-from compare.fit import CENTRAL_DIFFERENCES, DISPLAY_FLOOR, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
+from compare.fit import CENTRAL_DIFFERENCES, DISPLAY_FLOOR, FITTABLE, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable, to_device
@@ -391,3 +391,77 @@ def test16_distance_maps_reference_point_comes_back_by_central_differences(groun
     assert abs(result.after.values["offset_x"][0]) < 0.3 - 0.02, result.after.values
     assert result.after.scores["psnr_masked"] >= result.before.scores["psnr_masked"] - 1e-9
     assert result.default is not None and result.default.method.param_dict()["offset_x"] == 0.0
+
+
+KNOTS = (0.05, 0.3, 0.55, 0.8, 0.95)      # inside [0, 1] by more than the differences' step
+
+
+def knot_params(knots) -> dict[str, str]:
+    return {"mapping": "knots", "level_knots": ",".join(map(repr, knots)), "samples": "16"}
+
+
+def test17_level_knot_gradients_match_central_differences(tmp_path, rng):
+    """d/d(knots) of a weighted sum of glossy's frame (two rough balls, roughness 0.3 and 0.8: knots 1 to 4
+    reached) by drjit's reverse mode through the level interpolation and the trilinear lookup, against
+    central differences of the plain renderer's frame. The plausible bug: the level cast to an integer
+    before the blend (no gradient), a knot's gather of the wrong segment, or the knots uploaded as plain
+    (detached) numbers."""
+    balls = [dict(BALL, name=f"ball{k}", scale=0.35, position=[x, 0.0, 0.0],
+                  material={"type": "mirror", "roughness": r}) for k, (x, r) in enumerate(((-0.45, 0.3), (0.45, 0.8)))]
+    scene = make_scene(tmp_path, balls, ENV, resolution=(24, 12))
+    h = 1e-2
+    weights_np = rng.uniform(0.5, 1.5, (24 * 12, 3))
+
+    def frame_sum(renderer, knots):
+        image, _ = renderer.render_arrays(registry.spec("glossy", knot_params(knots)), ss=1, fresnel="exact")
+        return image, dr.sum(dr.sum(device3(weights_np) * image))
+
+    plain = Renderer(scene)
+    fd = []
+    for k in range(len(KNOTS)):
+        values = []
+        for sign in (1, -1):
+            knots = list(KNOTS)
+            knots[k] += sign * h
+            values.append(float(frame_sum(plain, knots)[1][0]))
+        fd.append((values[0] - values[1]) / (2 * h))
+    with differentiable():
+        renderer = Renderer(scene)
+        spec = registry.spec("glossy", knot_params(KNOTS))
+        (knots,) = FITTABLE["glossy"].leaves(renderer.prepared(spec))
+        dr.enable_grad(knots)
+        _, total = frame_sum(renderer, KNOTS)
+        dr.backward(total)
+        ad = np.array(dr.grad(knots), np.float64)
+    fd = np.array(fd)
+    assert np.abs(fd[1:]).max() > 1.0 and fd[0] == 0.0       # the frame depends on knots 1 to 4, not 0
+    np.testing.assert_allclose(ad, fd, rtol=2e-2, atol=1e-2 * np.abs(fd).max())
+
+
+def test18_a_knot_fit_on_rough_spheres_does_not_end_below_its_start(groundtruth_cache):
+    """glossy on rough_spheres from its own linear knots (the ``knots`` mapping's defaults), 8 steps at the
+    quick settings: the fitted knots stay a mapping (in [0, 1], non-decreasing), render, and end no worse
+    than the start in the fit's loss and in the linear score beside it (masked relMSE, the case engine's).
+    Not in masked PSNR: there the fit falls (measured 27.83 -> 27.05 dB, while masked relMSE falls
+    0.72 -> 0.027): its first step raises the lowest knot (0 -> 0.016), blurring the sharpest sphere's
+    sun, which dominates the linear loss and which the displayed, clipped picture hardly sees. The plausible bug: a step leaving the knots out of order (a
+    MethodError on the fitted point) or the fit returning a point worse than its start."""
+    scene = load_scene(SCENES / "rough_spheres.toml")
+    result = fit_method(scene, registry.spec("glossy", {"mapping": "knots"}), QUICK, steps=8,
+                        cache_dir=groundtruth_cache)
+    knots = np.array(result.after.values["level_knots"])
+    assert np.all(np.diff(knots) >= 0) and knots.min() >= 0 and knots.max() <= 1
+    assert result.after.error is None and result.after.method.param_dict()["mapping"] == "knots"
+    assert min(result.losses) <= result.losses[0]
+    assert result.after.scores["relmse_masked"] <= result.before.scores["relmse_masked"], \
+        (result.before.scores, result.after.scores)
+
+
+def test19_bad_level_knots_are_one_line_naming_the_key(tmp_path):
+    """Knots out of order, out of [0, 1] or too few: one line naming level_knots (the renderer's
+    MethodError, which the command line turns into exit 2)."""
+    scene = make_scene(tmp_path, [dict(BALL, material={"type": "mirror", "roughness": 0.3})], ENV)
+    for text in ("0,0.5,0.4,1,1", "0,0.5,1", "0,0.2,0.4,0.6,1.5", "a,b,c,d,e"):
+        with pytest.raises(MethodError, match="level_knots: expected 5 comma-separated numbers") as error:
+            Renderer(scene).render(registry.spec("glossy", {"mapping": "knots", "level_knots": text}))
+        assert "\n" not in str(error.value)

@@ -54,6 +54,16 @@ Fittable inputs
     is a hundredth of a glass object's own thickness, several e-foldings away). Rounded to
     :data:`SIGNIFICANT` significant digits.
 
+``glossy``
+    The roughness -> level mapping as free knots (``mapping = knots``, ``level_knots``:
+    :mod:`envmap_core.methods.glossy`): ``x`` the 5 knots (the level over the last at roughness 0,
+    0.25, 0.5, 0.75, 1), learning rate :data:`KNOT_RATE` times ``rate``, kept a mapping after each step
+    (clipped to [0, 1], then non-decreasing). The knots enter the trilinear lookup's level, so the
+    gradient is drjit's (pinned against central differences, tests/test_fit.py). A configured named
+    mapping starts from its own knots on the knots' chain (``linear``'s bake), the configuration a
+    candidate of its own. On rough_spheres (quick, 8 steps from the linear knots) the loss falls and
+    masked relMSE with it (0.72 -> 0.027), masked PSNR does not (27.83 -> 27.05 dB): the sharpest
+    sphere's sun rules the linear loss.
 ``distance_map``
     The reference point of its probes (:mod:`envmap_core.methods.distance`): ``x = (offset_x, offset_y,
     offset_z)``, in bounding radii, learning rate :data:`OFFSET_RATE` times ``rate``, kept inside the
@@ -89,7 +99,9 @@ from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable
 from envmap_core.files import write_text
 from envmap_core.methods import MethodError, MethodSpec
+from envmap_core.methods import glossy
 from envmap_core.methods.proxy import ProxyBox, format_vector, proxy_values
+from envmap_core.prefilter import level_of_roughness
 from envmap_core.render import Renderer
 from envmap_core.scene import Display, Scene
 
@@ -103,8 +115,8 @@ from compare.fit.adam import adam_start, adam_step, cosine_rate
 from compare.scoring import display as display_transform
 
 __all__ = ["one_thread", "LOSS", "DISPLAY_FLOOR", "display_weights", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE",
-           "THICKNESS_RATE", "OFFSET_RATE", "OFFSET_STEP", "AUTOMATIC", "CENTRAL_DIFFERENCES", "ProxyInputs",
-           "ThicknessInputs", "OffsetInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
+           "THICKNESS_RATE", "KNOT_RATE", "OFFSET_RATE", "OFFSET_STEP", "AUTOMATIC", "CENTRAL_DIFFERENCES", "ProxyInputs",
+           "ThicknessInputs", "OffsetInputs", "KnotInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
            "fit_document", "format_fit", "write_fit"]
 
 LOSS = ("masked MSE of linear RGB (the reference's object mask) over the values the display shows (a value the "
@@ -117,6 +129,7 @@ STEPS = 250         # Adam steps
 RATE = 0.06         # Adam's first learning rate (per parameter: see the module docstring)
 THICKNESS_RATE = 4.0    # a log thickness's learning rate, in units of RATE
 OFFSET_RATE = 1.0       # a reference point offset's learning rate (bounding radii), in units of RATE
+KNOT_RATE = 0.5         # a level knot's learning rate (levels over the last), in units of RATE
 OFFSET_STEP = 0.02      # the central differences' half step of a reference point offset (bounding radii)
 AUTOMATIC = "automatic differentiation (drjit, reverse mode through the renderer's frame)"
 CENTRAL_DIFFERENCES = ("central differences (two renders per input, the probes captured anew each; no "
@@ -248,15 +261,62 @@ class OffsetInputs:
         return np.full(3, OFFSET_RATE * rate)
 
 
+@dataclass(frozen=True)
+class KnotInputs:
+    """``glossy``'s roughness -> level mapping as free knots (:data:`envmap_core.methods.glossy.KNOTS`): the
+    fit's vector ``x``, float64 [5], the level read over the last at roughness 0, 0.25, 0.5, 0.75, 1. A
+    configured named mapping (``filament``, ...) starts from its own knots (its level at those roughnesses),
+    on the ``knots`` mapping's chain (``linear``'s bake): the configuration is then a candidate of its own."""
+    names: tuple[str, ...] = ("mapping", "level_knots")
+    groups: tuple[int, ...] = (0, 0, 0, 0, 0)
+    gradient_rule: str = AUTOMATIC
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured knots, or of the configured mapping's level at the knots' roughness."""
+        params = method.param_dict()
+        if params["mapping"] == glossy.KNOTS:
+            return np.array(glossy.parse_knots(params["level_knots"]), np.float64)
+        return np.array([level_of_roughness(r, 1.0, params["mapping"]) for r in glossy.KNOT_ROUGHNESS], np.float64)
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The knots at ``x``, rounded to :data:`DIGITS` decimals."""
+        return {"level_knots": [round(float(v), DIGITS) for v in x]}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameters' values at ``x`` (rounded, or ``exact``: as the fit renders them)."""
+        return {"mapping": glossy.KNOTS, "level_knots": format_vector(x if exact else self.values(x)["level_knots"])}
+
+    def leaves(self, state) -> tuple:
+        """The device array of the method's prepared state that ``x`` sets: the knots."""
+        knots = getattr(state, "knots", None)
+        if knots is None:
+            raise TypeError("the method's prepared state holds no knots")
+        return (knots,)
+
+    def gradient(self, x: np.ndarray, grads) -> np.ndarray:
+        """d loss / d x: the knots' own gradient."""
+        return np.asarray(np.array(grads[0]), np.float64).reshape(-1)
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """Each knot's first learning rate: :data:`KNOT_RATE` times ``rate`` (levels over the last)."""
+        return np.full(len(x0), KNOT_RATE * rate)
+
+    def project(self, x: np.ndarray) -> np.ndarray:
+        """``x`` made a valid mapping after a step: clipped to [0, 1], then non-decreasing (a running maximum)."""
+        return np.maximum.accumulate(np.clip(x, 0.0, 1.0))
+
+
 PROXY = ProxyInputs()
 THICKNESS = ThicknessInputs()
 OFFSET = OffsetInputs()
+KNOT = KnotInputs()
 
 #: The methods the fit knows the inputs of.
-FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS, "distance_map": OFFSET}
+FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS, "distance_map": OFFSET,
+            "glossy": KNOT}
 
 
-def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs | OffsetInputs:
+def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs | OffsetInputs | KnotInputs:
     """The fittable inputs of ``method``; InputError for a method the fit does not know."""
     if method.name not in FITTABLE:
         raise InputError(f"fit: --method {method.name}: no fittable inputs (the fit knows "
@@ -455,6 +515,8 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessIn
             losses.append(float(dr.detach(loss)[0]))
             best = min(best, (losses[-1], x), key=lambda pair: pair[0])
             x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps), groups=groups)
+            if hasattr(inputs, "project"):          # inputs with constraints (the knots' order)
+                x = inputs.project(x)
             if progress is not None:
                 progress(step, losses[-1])
     return best[1], losses
@@ -540,7 +602,7 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
 
 
 _GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness",
-           OFFSET.names: "the reference point's offsets"}
+           OFFSET.names: "the reference point's offsets", KNOT.names: "the level knots"}
 
 
 # ---------------------------------------------------------------------------- output

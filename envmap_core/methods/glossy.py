@@ -40,6 +40,13 @@ on ``rough_spheres`` alpha 29.34 dB, frostbite 28.93, filament 27.65, none 25.17
 23.79, frostbite 23.32, alpha 22.55. No choice is better on both scenes, and alpha's lead on
 the spheres (1.7 dB over filament) is larger than its loss on the floor (1.2 dB).
 
+``mapping = knots``
+    The roughness -> level mapping as free knots (``level_knots``): the level read, over the last level
+    L, at roughness 0, 0.25, 0.5, 0.75 and 1, piecewise linear between (:func:`knot_level_dr`), on the
+    chain baked for the ``linear`` mapping (level l holds roughness l / L; the default knots are that
+    mapping's own). The knots enter the trilinear lookup's level, so a loss of the frame differentiates
+    back to them (``compare.fit`` fits them).
+
 ``glossy``
     ``d`` looked up from the environment's centre (environment at infinity).
 ``glossy_box``
@@ -59,23 +66,33 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import drjit as dr
+import numpy as np
 
+from ..backend import backend
 from ..ggx import DfgTable, dfg_device
 from ..prefilter import MAPPINGS, PrefilteredCubeMap, prefilter
 from .lookups import box_radiance
 from .proxy import PROXY_PARAMS, ProxyBox, box_direction, prepare_proxy
 from .registry import Method, MethodError, Param, ShadingInputs, distant_radiance, register
 
-__all__ = ["GLOSSY", "GLOSSY_BOX", "DOMINANT_FORMS", "dominant_pull", "dominant_direction_dr", "GlossyState",
-           "prepare_glossy", "prepare_glossy_box", "glossy_reflection", "glossy_box_reflection"]
+__all__ = ["GLOSSY", "GLOSSY_BOX", "DOMINANT_FORMS", "KNOTS", "KNOT_ROUGHNESS", "GLOSSY_MAPPINGS", "dominant_pull",
+           "dominant_direction_dr", "parse_knots", "knot_level_dr", "GlossyState", "prepare_glossy", "prepare_glossy_box",
+           "glossy_reflection", "glossy_box_reflection"]
 
 DOMINANT_FORMS = ("none", "alpha", "filament", "frostbite")
+KNOTS = "knots"                                 # the mapping of free knots (``level_knots``)
+KNOT_ROUGHNESS = (0.0, 0.25, 0.5, 0.75, 1.0)    # the roughness of each knot
+GLOSSY_MAPPINGS = MAPPINGS + (KNOTS,)
 
 _PARAMS = (
     Param("mapping", "filament", "roughness -> chain level: linear r L, filament r (2 - r) L, "
-          "unity r (1.7 - 0.7 r) L (the bake uses the inverse)", choices=MAPPINGS),
+          "unity r (1.7 - 0.7 r) L (the bake uses the inverse); knots: level_knots, on linear's bake",
+          choices=GLOSSY_MAPPINGS),
+    Param("level_knots", "0,0.25,0.5,0.75,1", "with mapping knots: the level read, over the last level L, at "
+          "roughness 0, 0.25, 0.5, 0.75, 1 (5 numbers in [0, 1], non-decreasing; piecewise linear between)"),
     Param("levels", 5, "levels of the prefiltered chain (level l has faces of N >> l texels; "
           "5 on a 256 cube map ends at 16, as Filament's cmgen; 1: the sharp cube map times the albedo, "
           "no blur)", minimum=1, maximum=14),
@@ -114,23 +131,63 @@ def dominant_direction_dr(n_world, r_world, alpha, form: str):
     return dr.fma(n_world - r_world, dominant_pull(alpha, form), r_world)
 
 
+def parse_knots(text) -> tuple[float, ...]:
+    """The 5 knots of ``level_knots`` (``"0,0.4,0.7,0.9,1"``): finite, in [0, 1], non-decreasing; MethodError
+    in one line naming the parameter."""
+    try:
+        values = tuple(float(part) for part in str(text).split(","))
+    except ValueError:
+        values = ()
+    if len(values) != len(KNOT_ROUGHNESS) or not all(0.0 <= v <= 1.0 for v in values) \
+            or any(b < a for a, b in zip(values, values[1:])):
+        raise MethodError(f"level_knots: expected {len(KNOT_ROUGHNESS)} comma-separated numbers in [0, 1], "
+                          f"non-decreasing, got {str(text)[:40]!r}")
+    return values
+
+
+def knot_level_dr(roughness, knots):
+    """The level over the last (B.Float in [0, 1]) that a perceptual roughness (B.Float, clipped to [0, 1])
+    reads under ``knots`` (B.Float [5], at :data:`KNOT_ROUGHNESS`): piecewise linear, differentiable in the
+    knots (a gather and a blend)."""
+    B = backend()
+    segments = len(KNOT_ROUGHNESS) - 1
+    s = dr.clip(roughness, 0.0, 1.0) * float(segments)
+    index = dr.minimum(B.UInt32(s), segments - 1)
+    t = s - B.Float(index)
+    low, high = dr.gather(B.Float, knots, index), dr.gather(B.Float, knots, index + 1)
+    return dr.fma(high - low, t, low)
+
+
 @dataclass(frozen=True)
 class GlossyState:
     """What :func:`prepare_glossy` makes once per scene and parameters: the chain and the DFG table
-    (and for ``glossy_box``, :func:`prepare_glossy_box`, its proxy box, None for the environment's)."""
+    (and for ``glossy_box``, :func:`prepare_glossy_box`, its proxy box, None for the environment's;
+    with ``mapping = knots`` the knots, B.Float [5], opaque: inside
+    :func:`envmap_core.backend.differentiable` a loss of the frame differentiates back to them)."""
     chain: PrefilteredCubeMap
     dfg: DfgTable
     proxy: ProxyBox | None = None
+    knots: Any = None
 
 
 def prepare_glossy(renderer, params) -> GlossyState:
-    """Bake the prefiltered chain of the renderer's cube map (cached per cube map) and upload the DFG table."""
+    """Bake the prefiltered chain of the renderer's cube map (cached per cube map) and upload the DFG table
+    (and the knots of ``mapping = knots``, whose chain is linear's bake)."""
     try:
-        chain = prefilter(renderer.cubemap, levels=params["levels"], mapping=params["mapping"],
+        knots = parse_knots(params["level_knots"])
+    except MethodError as error:
+        raise MethodError(f"glossy: {error}") from None
+    try:
+        chain = prefilter(renderer.cubemap, levels=params["levels"],
+                          mapping="linear" if params["mapping"] == KNOTS else params["mapping"],
                           samples=params["samples"], filter_k=params["filter_k"])
     except ValueError as error:
         raise MethodError(f"glossy: {error}") from None
-    return GlossyState(chain, dfg_device())
+    if params["mapping"] != KNOTS:
+        return GlossyState(chain, dfg_device())
+    device_knots = backend().Float(np.array(knots, np.float32))
+    dr.make_opaque(device_knots)
+    return GlossyState(chain, dfg_device(), knots=device_knots)
 
 
 def prepare_glossy_box(renderer, params) -> GlossyState:
@@ -148,7 +205,10 @@ def _split_sum(inputs: ShadingInputs, e_world, r_world, project: bool):
     d = dominant_direction_dr(n, r_world, alpha, inputs.params["dominant"])
     if project:
         d = box_direction(inputs, inputs.p_world, d)
-    prefiltered = state.chain.sample_dr(d, roughness)
+    if state.knots is None:
+        prefiltered = state.chain.sample_dr(d, roughness)
+    else:
+        prefiltered = state.chain.chain.sample_dr(d, knot_level_dr(roughness, state.knots) * float(state.chain.max_level))
     n_dot_v = dr.clip(dr.dot(n, e_world), 1e-4, 1.0)
     # f0 A + B with f0 = 1; exactly 1 for a perfect mirror
     albedo = dr.select(alpha > 0, state.dfg.albedo_dr(n_dot_v, roughness), 1.0)
