@@ -20,6 +20,7 @@ import json
 import math
 
 import drjit as dr
+import imageio.v3 as iio
 import numpy as np
 import pytest
 
@@ -27,7 +28,7 @@ from compare import cli
 from compare.engine import plans
 from compare.engine.run import run_cases
 from compare.engine.selection import QUICK, resized
-from compare.fit import DISPLAY_FLOOR, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
+from compare.fit import CENTRAL_DIFFERENCES, DISPLAY_FLOOR, FITTABLE, RATE, SMOOTHNESS, STEPS, TEXEL_STEPS, display_weights, fit_method
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable, to_device
@@ -213,13 +214,45 @@ def test05_the_fit_command_prints_and_writes_its_json(tmp_path, capsys, groundtr
     assert rc == 0
     document = json.loads(printed)
     assert json.loads((out / "fit.json").read_text()) == document
-    assert [p.name for p in out.iterdir()] == ["fit.json"]
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]          # no temporary left
     for end in ("before", "after"):
         assert math.isfinite(document[end]["scores"]["psnr_masked"])
     assert document["before"]["params"]["proxy_center"] == "0.3,0,0"
     assert len(document["losses"]) == 4
     fitted = registry.spec("box_projected", document["after"]["params"]).param_dict()
     assert [float(v) for v in fitted["proxy_center"].split(",")] == document["after"]["values"]["proxy_center"]
+
+
+def test05b_the_fit_command_writes_its_page(tmp_path, capsys, groundtruth_cache):
+    """``fit --out DIR`` writes the page for the viewer: index.html naming the fitted values, the truth and
+    the method as configured, fitted and at its defaults as PNGs of the scene's size that decode, each with
+    its error maps, and the fitted image differing from the configured one (the fit moved the centre 0.3
+    units). Compared with the fit's own JSON and the images read back by imageio. The plausible bug: the
+    page showing one image twice (the configured render for the fitted one), a missing error map, or
+    the fitted values left out of the page."""
+    out = tmp_path / "fit"
+    rc = cli.main(["fit", str(SCENES / "room_offset.toml"), "--method", "box_projected", "--param",
+                   "proxy_center=0.3,0,0", "--quick", "--steps", "4", "--out", str(out),
+                   "--cache", str(groundtruth_cache)])
+    capsys.readouterr()
+    assert rc == 0
+    document = json.loads((out / "fit.json").read_text())
+    html = (out / "index.html").read_text()
+    for name, value in document["after"]["params"].items():
+        assert value in html and name in html
+    width = resized(load_scene(SCENES / "room_offset.toml"), QUICK.width).camera.resolution
+    images = {}
+    for key in ("reference", "before", "after", "default"):
+        images[key] = iio.imread(out / f"{key}.png")
+        assert images[key].shape == (width[1], width[0], 3), key
+        assert f'"{key}.png"' in html
+        if key != "reference":
+            for kind in ("flip", "absdiff"):
+                assert iio.imread(out / f"{key}.{kind}.png").shape[:2] == (width[1], width[0])
+    for bar in ("flip.colorbar.png", "absdiff.colorbar.png"):
+        assert iio.imread(out / bar).ndim == 3
+    assert np.any(images["after"] != images["before"])
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
 
 
 @pytest.mark.parametrize("argv,expected", [
@@ -340,3 +373,95 @@ def test15_a_value_the_display_clips_hardly_counts():
     np.testing.assert_array_equal(display_weights(truth, mask), [[1.0, DISPLAY_FLOOR, 1.0], [0.0, 0.0, 0.0]])
     darker = Display(exposure=-2.0)
     np.testing.assert_array_equal(display_weights(truth, np.ones((1, 2), bool), darker), np.ones((2, 3)))
+
+
+def test16_distance_maps_reference_point_comes_back_by_central_differences(groundtruth_cache):
+    """room_furniture's distance_map with its reference point moved 0.3 bounding radii along x off the
+    sphere's centre (the default, offset 0, where the probe sees the pillar and the table as the sphere
+    does): the fit by central differences (no gradient reaches the probes' capture) moves it back towards
+    the default and its score does not fall, scored by the case engine. Small probes (face_size 64) and 6
+    steps keep it quick. The plausible bug: a difference of the wrong sign (the offset moving away), the
+    probes of one offset reused for another (a zero gradient), or the fit reporting a worse point than its
+    start."""
+    scene = load_scene(SCENES / "room_furniture.toml")
+    configured = registry.spec("distance_map", {"offset_x": "0.3", "face_size": "64"})
+    result = fit_method(scene, configured, QUICK, steps=6, cache_dir=groundtruth_cache)
+    assert result.settings["gradient"] == CENTRAL_DIFFERENCES
+    assert len(result.losses) == 6 and len(set(result.losses)) > 1          # the point moved
+    assert abs(result.after.values["offset_x"][0]) < 0.3 - 0.02, result.after.values
+    assert result.after.scores["psnr_masked"] >= result.before.scores["psnr_masked"] - 1e-9
+    assert result.default is not None and result.default.method.param_dict()["offset_x"] == 0.0
+
+
+KNOTS = (0.05, 0.3, 0.55, 0.8, 0.95)      # inside [0, 1] by more than the differences' step
+
+
+def knot_params(knots) -> dict[str, str]:
+    return {"mapping": "knots", "level_knots": ",".join(map(repr, knots)), "samples": "16"}
+
+
+def test17_level_knot_gradients_match_central_differences(tmp_path, rng):
+    """d/d(knots) of a weighted sum of glossy's frame (two rough balls, roughness 0.3 and 0.8: knots 1 to 4
+    reached) by drjit's reverse mode through the level interpolation and the trilinear lookup, against
+    central differences of the plain renderer's frame. The plausible bug: the level cast to an integer
+    before the blend (no gradient), a knot's gather of the wrong segment, or the knots uploaded as plain
+    (detached) numbers."""
+    balls = [dict(BALL, name=f"ball{k}", scale=0.35, position=[x, 0.0, 0.0],
+                  material={"type": "mirror", "roughness": r}) for k, (x, r) in enumerate(((-0.45, 0.3), (0.45, 0.8)))]
+    scene = make_scene(tmp_path, balls, ENV, resolution=(24, 12))
+    h = 1e-2
+    weights_np = rng.uniform(0.5, 1.5, (24 * 12, 3))
+
+    def frame_sum(renderer, knots):
+        image, _ = renderer.render_arrays(registry.spec("glossy", knot_params(knots)), ss=1, fresnel="exact")
+        return image, dr.sum(dr.sum(device3(weights_np) * image))
+
+    plain = Renderer(scene)
+    fd = []
+    for k in range(len(KNOTS)):
+        values = []
+        for sign in (1, -1):
+            knots = list(KNOTS)
+            knots[k] += sign * h
+            values.append(float(frame_sum(plain, knots)[1][0]))
+        fd.append((values[0] - values[1]) / (2 * h))
+    with differentiable():
+        renderer = Renderer(scene)
+        spec = registry.spec("glossy", knot_params(KNOTS))
+        (knots,) = FITTABLE["glossy"].leaves(renderer.prepared(spec))
+        dr.enable_grad(knots)
+        _, total = frame_sum(renderer, KNOTS)
+        dr.backward(total)
+        ad = np.array(dr.grad(knots), np.float64)
+    fd = np.array(fd)
+    assert np.abs(fd[1:]).max() > 1.0 and fd[0] == 0.0       # the frame depends on knots 1 to 4, not 0
+    np.testing.assert_allclose(ad, fd, rtol=2e-2, atol=1e-2 * np.abs(fd).max())
+
+
+def test18_a_knot_fit_on_rough_spheres_does_not_end_below_its_start(groundtruth_cache):
+    """glossy on rough_spheres from its own linear knots (the ``knots`` mapping's defaults), 8 steps at the
+    quick settings: the fitted knots stay a mapping (in [0, 1], non-decreasing), render, and end no worse
+    than the start in the fit's loss and in the linear score beside it (masked relMSE, the case engine's).
+    Not in masked PSNR: there the fit falls (measured 27.83 -> 27.05 dB, while masked relMSE falls
+    0.72 -> 0.027): its first step raises the lowest knot (0 -> 0.016), blurring the sharpest sphere's
+    sun, which dominates the linear loss and which the displayed, clipped picture hardly sees. The plausible bug: a step leaving the knots out of order (a
+    MethodError on the fitted point) or the fit returning a point worse than its start."""
+    scene = load_scene(SCENES / "rough_spheres.toml")
+    result = fit_method(scene, registry.spec("glossy", {"mapping": "knots"}), QUICK, steps=8,
+                        cache_dir=groundtruth_cache)
+    knots = np.array(result.after.values["level_knots"])
+    assert np.all(np.diff(knots) >= 0) and knots.min() >= 0 and knots.max() <= 1
+    assert result.after.error is None and result.after.method.param_dict()["mapping"] == "knots"
+    assert min(result.losses) <= result.losses[0]
+    assert result.after.scores["relmse_masked"] <= result.before.scores["relmse_masked"], \
+        (result.before.scores, result.after.scores)
+
+
+def test19_bad_level_knots_are_one_line_naming_the_key(tmp_path):
+    """Knots out of order, out of [0, 1] or too few: one line naming level_knots (the renderer's
+    MethodError, which the command line turns into exit 2)."""
+    scene = make_scene(tmp_path, [dict(BALL, material={"type": "mirror", "roughness": 0.3})], ENV)
+    for text in ("0,0.5,0.4,1,1", "0,0.5,1", "0,0.2,0.4,0.6,1.5", "a,b,c,d,e"):
+        with pytest.raises(MethodError, match="level_knots: expected 5 comma-separated numbers") as error:
+            Renderer(scene).render(registry.spec("glossy", {"mapping": "knots", "level_knots": text}))
+        assert "\n" not in str(error.value)

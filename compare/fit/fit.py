@@ -19,7 +19,8 @@ Pipeline
    order, so with two threads their last bits differed run to run and Adam's path with them
    (room_offset's test fit ended at 35.6, 29.3 or 27.6 dB in three runs); on one thread it repeats.
 3. The method as configured, as fitted (and at its defaults, where it was configured otherwise)
-   scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores.
+   scored by the case engine (:func:`compare.engine.run.run_cases`): the report's own scores, with
+   their FLIP maps and renders kept for the fit's page (:mod:`compare.fit.page`, ``fit --out DIR``).
 
 The loss
 --------
@@ -53,9 +54,29 @@ Fittable inputs
     is a hundredth of a glass object's own thickness, several e-foldings away). Rounded to
     :data:`SIGNIFICANT` significant digits.
 
+``glossy``
+    The roughness -> level mapping as free knots (``mapping = knots``, ``level_knots``:
+    :mod:`envmap_core.methods.glossy`): ``x`` the 5 knots (the level over the last at roughness 0,
+    0.25, 0.5, 0.75, 1), learning rate :data:`KNOT_RATE` times ``rate``, kept a mapping after each step
+    (clipped to [0, 1], then non-decreasing). The knots enter the trilinear lookup's level, so the
+    gradient is drjit's (pinned against central differences, tests/test_fit.py). A configured named
+    mapping starts from its own knots on the knots' chain (``linear``'s bake), the configuration a
+    candidate of its own. On rough_spheres (quick, 8 steps from the linear knots) the loss falls and
+    masked relMSE with it (0.72 -> 0.027), masked PSNR does not (27.83 -> 27.05 dB): the sharpest
+    sphere's sun rules the linear loss.
+``distance_map``
+    The reference point of its probes (:mod:`envmap_core.methods.distance`): ``x = (offset_x, offset_y,
+    offset_z)``, in bounding radii, learning rate :data:`OFFSET_RATE` times ``rate``, kept inside the
+    parameters' ranges. Moving it moves the probes, which the method's ``prepare`` captures and reads
+    back (a render per probe), so no gradient reaches it through the frame: the descent's gradient is
+    **central differences** (:data:`CENTRAL_DIFFERENCES`, half step :data:`OFFSET_STEP`; 7 plain frames a
+    step, each capturing its probes), the same Adam and schedule otherwise; the JSON's
+    ``settings.gradient`` says which gradient a fit used. On room_furniture at the quick settings, offset_x
+    0.3 as configured, 10 steps: 31.41 -> 34.03 dB (the default point 32.72 dB: the centre is not the best
+    point), about 2 s a step.
+
 The fitted values are rounded before they are scored (the values the JSON gives, ``--param``
-ready). ``distance_map``'s reference point is not fitted: it moves the probes, which its ``prepare``
-captures and reads back (a render per probe), so no gradient reaches it through the frame.
+ready).
 The cube map's texels themselves, the lookup fixed, are :mod:`compare.fit.texels`' (the texel ceiling).
 """
 
@@ -78,20 +99,24 @@ from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable
 from envmap_core.files import write_text
 from envmap_core.methods import MethodError, MethodSpec
+from envmap_core.methods import glossy
 from envmap_core.methods.proxy import ProxyBox, format_vector, proxy_values
+from envmap_core.prefilter import level_of_roughness
 from envmap_core.render import Renderer
-from envmap_core.scene import Scene
+from envmap_core.scene import Display, Scene
 
 from compare import pages
 from compare.engine import plans
 from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
+from compare.fit import page
 from compare.fit.adam import adam_start, adam_step, cosine_rate
 from compare.scoring import display as display_transform
 
 __all__ = ["one_thread", "LOSS", "DISPLAY_FLOOR", "display_weights", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE",
-           "THICKNESS_RATE", "ProxyInputs", "ThicknessInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
+           "THICKNESS_RATE", "KNOT_RATE", "OFFSET_RATE", "OFFSET_STEP", "AUTOMATIC", "CENTRAL_DIFFERENCES", "ProxyInputs",
+           "ThicknessInputs", "OffsetInputs", "KnotInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
            "fit_document", "format_fit", "write_fit"]
 
 LOSS = ("masked MSE of linear RGB (the reference's object mask) over the values the display shows (a value the "
@@ -103,6 +128,12 @@ FRESNEL = "exact"   # the renderer's default Fresnel mode: the variant fitted an
 STEPS = 250         # Adam steps
 RATE = 0.06         # Adam's first learning rate (per parameter: see the module docstring)
 THICKNESS_RATE = 4.0    # a log thickness's learning rate, in units of RATE
+OFFSET_RATE = 1.0       # a reference point offset's learning rate (bounding radii), in units of RATE
+KNOT_RATE = 0.5         # a level knot's learning rate (levels over the last), in units of RATE
+OFFSET_STEP = 0.02      # the central differences' half step of a reference point offset (bounding radii)
+AUTOMATIC = "automatic differentiation (drjit, reverse mode through the renderer's frame)"
+CENTRAL_DIFFERENCES = ("central differences (two renders per input, the probes captured anew each; no "
+                       "gradient reaches the probes' capture)")
 
 
 # ---------------------------------------------------------------------------- fittable inputs
@@ -113,6 +144,7 @@ class ProxyInputs:
     ``(cx, cy, cz, ln hx, ln hy, ln hz)`` (world units)."""
     names: tuple[str, ...] = ("proxy_center", "proxy_half_size")
     groups: tuple[int, ...] = (0, 0, 0, 1, 1, 1)     # Adam's second-moment groups: the centre, the half sizes
+    gradient_rule: str = AUTOMATIC
 
     def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
         """``x`` of the configured parameters (``"environment"``: the environment's box)."""
@@ -159,6 +191,7 @@ class ThicknessInputs:
     (world units). Its methods' interface is :class:`ProxyInputs`'."""
     names: tuple[str, ...] = ("thickness",)
     groups: tuple[int, ...] = (0,)
+    gradient_rule: str = AUTOMATIC
 
     def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
         """``x`` of the configured thickness (which must be given: > 0)."""
@@ -192,14 +225,98 @@ class ThicknessInputs:
         return np.array([THICKNESS_RATE * rate])
 
 
+@dataclass(frozen=True)
+class OffsetInputs:
+    """``distance_map``'s reference point as the fit's vector ``x``, float64 [3]: ``(offset_x, offset_y,
+    offset_z)``, the point's offset from each probed object's bounding-box centre in bounding radii
+    (:func:`envmap_core.methods.distance.reference_point`). No gradient reaches it through the frame (the
+    probes are captured and read back in ``prepare``): its gradient is :data:`CENTRAL_DIFFERENCES`'
+    (:func:`_descend_by_differences`)."""
+    names: tuple[str, ...] = ("offset_x", "offset_y", "offset_z")
+    groups: tuple[int, ...] = (0, 0, 0)
+    gradient_rule: str = CENTRAL_DIFFERENCES
+    step: float = OFFSET_STEP
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured offsets."""
+        params = method.param_dict()
+        return np.array([float(params[name]) for name in self.names])
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The offsets at ``x``, rounded to :data:`DIGITS` decimals (bounding radii)."""
+        return {name: [round(float(v), DIGITS)] for name, v in zip(self.names, x)}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameters' values at ``x`` (rounded, or ``exact``: as the fit renders them)."""
+        return {name: repr(float(v) if exact else round(float(v), DIGITS)) for name, v in zip(self.names, x)}
+
+    def bounds(self, method: MethodSpec) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets' declared ranges (each Param's minimum and maximum): the descent stays inside."""
+        declared = {p.name: p for p in method.method.params}
+        return (np.array([declared[name].minimum for name in self.names], np.float64),
+                np.array([declared[name].maximum for name in self.names], np.float64))
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """The first learning rate of each offset: :data:`OFFSET_RATE` times ``rate`` (bounding radii)."""
+        return np.full(3, OFFSET_RATE * rate)
+
+
+@dataclass(frozen=True)
+class KnotInputs:
+    """``glossy``'s roughness -> level mapping as free knots (:data:`envmap_core.methods.glossy.KNOTS`): the
+    fit's vector ``x``, float64 [5], the level read over the last at roughness 0, 0.25, 0.5, 0.75, 1. A
+    configured named mapping (``filament``, ...) starts from its own knots (its level at those roughnesses),
+    on the ``knots`` mapping's chain (``linear``'s bake): the configuration is then a candidate of its own."""
+    names: tuple[str, ...] = ("mapping", "level_knots")
+    groups: tuple[int, ...] = (0, 0, 0, 0, 0)
+    gradient_rule: str = AUTOMATIC
+
+    def start(self, method: MethodSpec, scene: Scene) -> np.ndarray:
+        """``x`` of the configured knots, or of the configured mapping's level at the knots' roughness."""
+        params = method.param_dict()
+        if params["mapping"] == glossy.KNOTS:
+            return np.array(glossy.parse_knots(params["level_knots"]), np.float64)
+        return np.array([level_of_roughness(r, 1.0, params["mapping"]) for r in glossy.KNOT_ROUGHNESS], np.float64)
+
+    def values(self, x: np.ndarray) -> dict[str, list[float]]:
+        """The knots at ``x``, rounded to :data:`DIGITS` decimals."""
+        return {"level_knots": [round(float(v), DIGITS) for v in x]}
+
+    def params(self, x: np.ndarray, *, exact: bool = False) -> dict[str, str]:
+        """The parameters' values at ``x`` (rounded, or ``exact``: as the fit renders them)."""
+        return {"mapping": glossy.KNOTS, "level_knots": format_vector(x if exact else self.values(x)["level_knots"])}
+
+    def leaves(self, state) -> tuple:
+        """The device array of the method's prepared state that ``x`` sets: the knots."""
+        knots = getattr(state, "knots", None)
+        if knots is None:
+            raise TypeError("the method's prepared state holds no knots")
+        return (knots,)
+
+    def gradient(self, x: np.ndarray, grads) -> np.ndarray:
+        """d loss / d x: the knots' own gradient."""
+        return np.asarray(np.array(grads[0]), np.float64).reshape(-1)
+
+    def rates(self, x0: np.ndarray, rate: float) -> np.ndarray:
+        """Each knot's first learning rate: :data:`KNOT_RATE` times ``rate`` (levels over the last)."""
+        return np.full(len(x0), KNOT_RATE * rate)
+
+    def project(self, x: np.ndarray) -> np.ndarray:
+        """``x`` made a valid mapping after a step: clipped to [0, 1], then non-decreasing (a running maximum)."""
+        return np.maximum.accumulate(np.clip(x, 0.0, 1.0))
+
+
 PROXY = ProxyInputs()
 THICKNESS = ThicknessInputs()
+OFFSET = OffsetInputs()
+KNOT = KnotInputs()
 
 #: The methods the fit knows the inputs of.
-FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS}
+FITTABLE = {"box_projected": PROXY, "glossy_box": PROXY, "refract_thin": THICKNESS, "distance_map": OFFSET,
+            "glossy": KNOT}
 
 
-def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs:
+def fittable(method: MethodSpec) -> ProxyInputs | ThicknessInputs | OffsetInputs | KnotInputs:
     """The fittable inputs of ``method``; InputError for a method the fit does not know."""
     if method.name not in FITTABLE:
         raise InputError(f"fit: --method {method.name}: no fittable inputs (the fit knows "
@@ -215,12 +332,15 @@ class FitPoint:
 
     method : the MethodSpec scored; values : the fitted inputs' numbers (``{"proxy_center": [x, y, z],
     ...}``); scores : :func:`compare.scoring.metrics.score`'s dict (``psnr_masked``, ...); error :
-    the case's one-line error where it failed, else None.
+    the case's one-line error where it failed, else None; image : its linear render, float32 [H, W, 3],
+    and flip : its FLIP error map, float32 [H, W] (the page's; None where the case failed).
     """
     method: MethodSpec
     values: dict[str, list[float]]
     scores: dict[str, float]
     error: str | None = None
+    image: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    flip: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def to_dict(self, names) -> dict[str, Any]:
         params = self.method.param_dict()
@@ -232,7 +352,8 @@ class FitPoint:
 class FitResult:
     """A fit: the method as configured (``before``), as fitted (``after``) and at its defaults
     (``default``, None where it was configured so), the loss per step (float, :data:`LOSS`), the
-    reference's identity (``reference``: its info), the settings and the fit's seconds."""
+    reference's identity (``reference``: its info), the settings, the fit's seconds and the truth the
+    points were scored against (``truth``, linear float32 [H, W, 3], and the scene's ``display``: the page's)."""
     scene: str
     names: tuple[str, ...]
     before: FitPoint
@@ -242,6 +363,8 @@ class FitResult:
     reference: dict[str, Any]
     settings: dict[str, Any]
     seconds: float
+    truth: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    display: Display | None = None
 
 
 # ---------------------------------------------------------------------------- the fit
@@ -318,10 +441,52 @@ def one_thread():
         dr.set_thread_count(before)
 
 
-def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs, truth: np.ndarray,
-             mask: np.ndarray, ss: int, steps: int, rate: float, progress: Callable[[int, float], None] | None):
+def _descend_by_differences(scene: Scene, method: MethodSpec, inputs: OffsetInputs, truth: np.ndarray,
+                            mask: np.ndarray, ss: int, steps: int, rate: float,
+                            progress: Callable[[int, float], None] | None):
+    """:func:`_descend` for inputs no gradient reaches: Adam on the central differences of the loss, ``(L(x + h
+    e_k) - L(x - h e_k)) / 2 h`` with ``h = inputs.step``, each a plain frame (its probes captured anew:
+    ``1 + 2 len(x)`` frames a step, on a renderer of its own, whose captures go with it), ``x`` kept inside
+    the inputs' declared ranges. The same (x, losses) as :func:`_descend`."""
+    x = inputs.start(method, scene)
+    rates, groups = inputs.rates(x, rate), inputs.groups
+    low, high = inputs.bounds(method)
+    state = adam_start(len(x))
+    count = 3.0 * float(mask.sum())
+    weight = display_weights(truth, mask, scene.display)
+    truth_rgb = np.asarray(truth, np.float64).reshape(-1, 3)
+
+    def loss_of(renderer, spec):
+        image = renderer.render(spec, ss=ss, fresnel=FRESNEL).image
+        return float(np.sum(weight * np.square(np.asarray(image, np.float64).reshape(-1, 3) - truth_rgb)) / count)
+
+    def spec_at(point):
+        return registry.spec(method, inputs.params(point, exact=True))
+
+    losses, best = [], (math.inf, x)
+    if spec_at(x) != method:
+        best = (loss_of(Renderer(scene), method), None)
+    for step in range(steps):
+        renderer = Renderer(scene)
+        losses.append(loss_of(renderer, spec_at(x)))
+        best = min(best, (losses[-1], x), key=lambda pair: pair[0])
+        steps_k = np.eye(len(x)) * inputs.step
+        gradient = np.array([(loss_of(renderer, spec_at(x + e)) - loss_of(renderer, spec_at(x - e))) / (2 * inputs.step)
+                             for e in steps_k])
+        x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps), groups=groups)
+        x = np.clip(x, low, high)
+        if progress is not None:
+            progress(step, losses[-1])
+    return best[1], losses
+
+
+def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessInputs | OffsetInputs,
+             truth: np.ndarray, mask: np.ndarray, ss: int, steps: int, rate: float,
+             progress: Callable[[int, float], None] | None):
     """Adam on ``inputs`` of ``method``: (the x of the lowest loss met, None where that is the configuration
     itself; the loss at each step)."""
+    if inputs.gradient_rule == CENTRAL_DIFFERENCES:
+        return _descend_by_differences(scene, method, inputs, truth, mask, ss, steps, rate, progress)
     x = inputs.start(method, scene)
     rates, groups = inputs.rates(x, rate), inputs.groups
     state = adam_start(len(x))
@@ -350,6 +515,8 @@ def _descend(scene: Scene, method: MethodSpec, inputs: ProxyInputs | ThicknessIn
             losses.append(float(dr.detach(loss)[0]))
             best = min(best, (losses[-1], x), key=lambda pair: pair[0])
             x, state = adam_step(x, gradient, state, rates * cosine_rate(step, steps), groups=groups)
+            if hasattr(inputs, "project"):          # inputs with constraints (the knots' order)
+                x = inputs.project(x)
             if progress is not None:
                 progress(step, losses[-1])
     return best[1], losses
@@ -416,23 +583,26 @@ def fit_method(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     if default == method:
         del points["default"]
     specs = tuple(dict.fromkeys(spec for spec, _ in points.values()))
-    cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs))
+    cases = [c for c in plans.method_cases([scene], dataclasses.replace(scored, methods=specs), flip_map=True)
              if c.fresnel in (None, FRESNEL)]
     results = {c.method: r for c, r in zip(cases, run_cases(cases, use_cache=use_cache, cache_dir=cache_dir,
                                                             case_cache=case_cache))}
-    made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error)
+    made = {name: FitPoint(spec, inputs.values(values), dict(results[spec].scores), results[spec].error,
+                           results[spec].image, results[spec].flip)
             for name, (spec, values) in points.items()}
+    truth_scored = next((r.reference_image for r in results.values() if r.reference_image is not None), None)
     fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": settings.ss,
                     "descent": {"width": fitted_scene.camera.resolution[0], "ss": case.ss}, "fresnel": FRESNEL,
-                    "steps": steps, "rate": rate, "loss": LOSS,
+                    "steps": steps, "rate": rate, "loss": LOSS, "gradient": inputs.gradient_rule,
                     "optimizer": "adam (one second moment per group: " + _GROUPS[inputs.names] + "), cosine "
                                  "schedule to 2% of the rate, the lowest loss's x"}
     return FitResult(scene.name, inputs.names, made["before"], made["after"], made.get("default"), tuple(losses),
                      {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
-                     time.perf_counter() - started)
+                     time.perf_counter() - started, truth_scored, scene.display)
 
 
-_GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness"}
+_GROUPS = {PROXY.names: "the centre, the half sizes", THICKNESS.names: "the thickness",
+           OFFSET.names: "the reference point's offsets", KNOT.names: "the level knots"}
 
 
 # ---------------------------------------------------------------------------- output
@@ -450,14 +620,22 @@ def fit_document(result: FitResult) -> dict[str, Any]:
 
 
 def write_fit(result: FitResult, out_dir: str | os.PathLike) -> Path:
-    """Write :func:`fit_document` to ``out_dir/fit.json`` atomically (the folder made); its path back."""
+    """Write the fit's page (:func:`compare.fit.page.write_fit_page`: its images, then ``index.html``; where
+    the result holds its images) and :func:`fit_document` to ``out_dir/fit.json``, last, every file
+    atomically (the folder made); the JSON's path back."""
     folder = Path(out_dir)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
+    document = fit_document(result)
+    if result.truth is not None:
+        points = {name: point for name, point in (("before", result.before), ("after", result.after),
+                                                   ("default", result.default)) if point is not None}
+        page.write_fit_page(folder, document, result.truth, {name: (p.image, p.flip) for name, p in points.items()},
+                            display=result.display)
     path = folder / "fit.json"
-    write_text(path, json.dumps(fit_document(result), indent=2, allow_nan=False) + "\n")
+    write_text(path, json.dumps(document, indent=2, allow_nan=False) + "\n")
     return path
 
 

@@ -52,7 +52,7 @@ The smoothness prior
 --------------------
 :data:`SMOOTHNESS` times ``sum |d_a - d_b|^2`` over the pairs of neighbouring texels (:func:`texel_pairs`:
 right and lower neighbours within each face, and across each of the cube's 12 seams a face's edge
-texel and the neighbour face's, as the seamless filter pairs them, :attr:`envmap_core.cubemap.CubeMap.padded_faces`),
+texel and the neighbour face's, as the seamless filter pairs them, :func:`envmap_core.cubemap.padding_taps`),
 where ``d = x - x_environment`` is the fit's *correction* of the environment's map, divided like the
 squared error by the number of masked pixel values: the weight of one pair's squared difference
 against one pixel's squared error. A correction that must be smooth cannot paint single pixels into
@@ -96,18 +96,20 @@ from scipy import sparse
 from envmap_core import methods as registry
 from envmap_core.backend import backend, differentiable
 from envmap_core.cubemap import CubeMap, bilinear_dr, direction_to_face_uv_dr
+from envmap_core.cubemap import padding_taps as cubemap_padding_taps
 from envmap_core.environment import environment_cubemap
 from envmap_core.files import write_text
 from envmap_core.image_io import write_image
 from envmap_core.methods import MethodError, MethodSpec
 from envmap_core.render import Renderer
-from envmap_core.scene import Scene, SceneError, with_overrides
+from envmap_core.scene import Display, Scene, SceneError, with_overrides
 
 from compare import pages
 from compare.engine import plans
 from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
+from compare.fit import page
 from compare.fit.fit import FRESNEL, LOSS, display_weights, fit_case, one_thread
 
 __all__ = ["TEXEL_METHODS", "HELD_OUT_DEG", "MIN_HELD_OUT_COVERAGE", "SMOOTHNESS", "TEXEL_STEPS", "SOLVER",
@@ -153,35 +155,19 @@ def held_out_view(scene: Scene, degrees: float = HELD_OUT_DEG) -> Scene:
 # ---------------------------------------------------------------------------- the cube map's texels
 
 def _index_limit(face_size: int) -> None:
+    """The fit's size limit: fewer than 2^24 texels per channel (the host copies, the prior's sparse
+    Laplacian and the device's gather indices grow with them)."""
     if 6 * face_size * face_size >= 2 ** 24:
         raise InputError(f"texels: face_size {face_size}: too large for the texel fit (at most 1672)")
 
 
-@functools.cache
 def padding_taps(face_size: int) -> np.ndarray:
-    """Where each texel of the padded faces comes from, read off the cube map's own padding.
-
-    Returns
-    -------
-    np.ndarray, int64 [6, N+2, N+2, 3], read-only
-        Indices into the faces raveled over (face, row, column), ``[6 N N]``: a padded texel is the
-        mean of its 3 taps. Inside a face and on its border the 3 are one texel: the
-        :attr:`~envmap_core.cubemap.CubeMap.padded_faces` of a map holding each texel's index (exact
-        in float32 below 2^24 texels). A border corner, which the padding makes the mean of the 3
-        texels meeting at the cube's corner, names the inner corner texel and its two border neighbours'
-        taps (pinned against the padding of random faces, tests/test_fit_texels.py).
-    """
+    """The cube map's seamless padding as taps (:func:`envmap_core.cubemap.padding_taps`: int64
+    [6, N+2, N+2, 3], indices into the faces raveled over (face, row, column), a padded texel the mean
+    of its 3), for a map the fit can index (InputError for ``6 N^2 >= 2^24`` texels)."""
     n = int(face_size)
     _index_limit(n)
-    index = np.arange(6 * n * n, dtype=np.float32).reshape(6, n, n, 1)
-    copied = np.rint(CubeMap(index).padded_faces[..., 0]).astype(np.int64)
-    taps = np.repeat(copied[..., None], 3, axis=-1)
-    for corner, inner in ((0, 1), (n + 1, n)):
-        for corner_col, inner_col in ((0, 1), (n + 1, n)):
-            taps[:, corner, corner_col] = np.stack([copied[:, inner, inner_col], copied[:, corner, inner_col],
-                                                    copied[:, inner, corner_col]], axis=-1)
-    taps.flags.writeable = False
-    return taps
+    return cubemap_padding_taps(n)
 
 
 def pad_faces_dr(faces, face_size: int):
@@ -264,7 +250,10 @@ class TexelCeiling:
     ``{"configured": scores, "texels": scores}`` (:func:`compare.scoring.metrics.score`'s dicts);
     errors : the one-line errors of cases that failed; losses : the loss at the start and after each
     iteration; faces : the fitted map, float32 [6, N, N, 3]; camera : the held-out camera (``origin``,
-    ``target``, ``degrees``); reference : the training truth's info; settings; seconds.
+    ``target``, ``degrees``); reference : the training truth's info; settings; seconds; views : per view
+    (``"training"``, ``"held_out"``) its truth (linear float32 [H, W, 3]) and ``{"configured": (image,
+    flip), "texels": (image, flip)}`` (the renders and their FLIP maps, None for a failed case: the page's);
+    display : the scene's display transform.
     """
     scene: str
     method: MethodSpec
@@ -276,6 +265,8 @@ class TexelCeiling:
     reference: dict[str, Any]
     settings: dict[str, Any]
     seconds: float
+    views: dict[str, tuple[np.ndarray, dict[str, tuple]]] | None = None
+    display: Display | None = None
 
 
 # ---------------------------------------------------------------------------- the fit
@@ -456,13 +447,16 @@ def fit_texels(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
     def image(view: Scene) -> np.ndarray:
         return Renderer(view, cubemap=fitted).render(method, ss=case.ss, fresnel=FRESNEL).image
 
-    cases = [case, plans.image_case(scene, image(scene), settings, label="texels"),
-             dataclasses.replace(held_case, id=f"{held_case.id} (held-out view)"),
+    cases = [dataclasses.replace(case, flip_map=True), plans.image_case(scene, image(scene), settings, label="texels"),
+             dataclasses.replace(held_case, id=f"{held_case.id} (held-out view)", flip_map=True),
              plans.image_case(held, image(held), settings, label="texels (held-out view)")]
     results = run_cases(cases, use_cache=use_cache, cache_dir=cache_dir, case_cache=case_cache)
     scores = {view: {"configured": dict(results[k].scores), "texels": dict(results[k + 1].scores)}
               for view, k in (("training", 0), ("held_out", 2))}
     errors = tuple(f"{r.case.id}: {r.error}" for r in results if not r.ok)
+    views = {view: (results[k].reference_image, {"configured": (results[k].image, results[k].flip),
+                                                 "texels": (results[k + 1].image, results[k + 1].flip)})
+             for view, k in (("training", 0), ("held_out", 2)) if results[k].reference_image is not None}
     camera = {"origin": list(held.camera.origin), "target": list(held.camera.target), "degrees": degrees,
               "rule": "the scene's camera orbited about the vertical (its up) through its target"}
     fit_settings = {"quick": settings.quick, "width": scene.camera.resolution[0], "ss": case.ss,
@@ -472,7 +466,7 @@ def fit_texels(scene: Scene, method: MethodSpec, settings: ReportSettings, *, st
                     "negative_texels": int(np.count_nonzero(faces < 0)), "texels": int(faces.size)}
     return TexelCeiling(scene.name, method, scores, errors, tuple(losses), faces, camera,
                         {k: v for k, v in info.items() if k != "hdr_flip_exposures"}, fit_settings,
-                        time.perf_counter() - started)
+                        time.perf_counter() - started, views, scene.display)
 
 
 # ---------------------------------------------------------------------------- output
@@ -489,17 +483,21 @@ def texel_document(result: TexelCeiling) -> dict[str, Any]:
 
 
 def write_texels(result: TexelCeiling, out_dir: str | os.PathLike) -> Path:
-    """Write :func:`texel_document` to ``out_dir/texels.json`` and the fitted map as a horizontal cross
-    (:meth:`envmap_core.cubemap.CubeMap.to_cross`, linear float) to ``out_dir/texels.exr``, atomically
-    (the folder made); the JSON's path back."""
+    """Write the fitted map as a horizontal cross (:meth:`envmap_core.cubemap.CubeMap.to_cross`, linear
+    float) to ``out_dir/texels.exr``, the fit's page (:func:`compare.fit.page.write_texels_page`, where the
+    result holds its images) and :func:`texel_document` to ``out_dir/texels.json``, last, every file
+    atomically (the folder made); the JSON's path back."""
     folder = Path(out_dir)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
     write_image(folder / "texels.exr", CubeMap(result.faces).to_cross())
+    document = texel_document(result)
+    if result.views:
+        page.write_texels_page(folder, document, result.views, display=result.display)
     path = folder / "texels.json"
-    write_text(path, json.dumps(texel_document(result), indent=2, allow_nan=False) + "\n")
+    write_text(path, json.dumps(document, indent=2, allow_nan=False) + "\n")
     return path
 
 
