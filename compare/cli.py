@@ -292,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
                                help="sweep files to run into the report, with their files' methods (default: every "
                                     "shipped sweep when no SCENE is given, none otherwise)")
     report_sweeps.add_argument("--no-sweeps", action="store_true", help="leave the stability sweeps out")
+    report.add_argument("--no-cycles", action="store_true",
+                        help="leave the second truth out (Blender's Cycles against Mitsuba, one line per scene)")
     report.add_argument("--strict", action="store_true",
                         help="exit 1 when a scene's claim ([[expect]] in its file) is false, or when Mitsuba's and "
                              "Cycles' truths of a scene disagree by more than their floors allow")
@@ -626,6 +628,8 @@ def _cmd_report(args) -> int:
     from compare.engine import selection
     settings = selection.QUICK if args.quick else selection.FULL
     settings = dataclasses.replace(settings, methods=_chosen_methods(args.methods, args.param), timing=args.timing)
+    if args.no_cycles:
+        settings = dataclasses.replace(settings, cycles_spp=None)
     scenes = selection.scene_files(args.scenes, scenes_dir=REPO_SCENES)
     if args.no_sweeps or (args.scenes and not args.sweeps):
         sweeps = []

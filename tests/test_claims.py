@@ -209,7 +209,8 @@ def test08_report_strict_exits_1_on_a_false_claim(tmp_path, monkeypatch, capsys)
     _fake(monkeypatch)
     path = tmp_path / "tiny.toml"
     path.write_text(TINY % "mirror" + TRUE_CLAIM + FALSE_CLAIM)
-    args = ["report", str(path), "--quick", "--no-sweeps", "--no-cache", "--method", "constant_eye",
+    # --no-cycles: the synthetic renderers' truth is no scene's, a second truth would disagree with it
+    args = ["report", str(path), "--quick", "--no-sweeps", "--no-cycles", "--no-cache", "--method", "constant_eye",
             "--method", "per_pixel_eye", "--out", str(tmp_path / "out")]
     assert cli.main(args) == 0                              # without --strict a false claim is shown, not fatal
     assert cli.main([*args, "--strict"]) == 1
@@ -236,7 +237,7 @@ def test09_report_strict_real_renderers(tmp_path, monkeypatch):
     monkeypatch.setenv("ENVMAP_CACHE", str(tmp_path / "cache"))
     path = tmp_path / "tiny.toml"
     path.write_text(TINY % "mirror" + TRUE_CLAIM + FALSE_CLAIM)
-    args = ["report", str(path), "--quick", "--no-sweeps", "--method", "constant_eye", "--method", "per_pixel_eye",
+    args = ["report", str(path), "--quick", "--no-sweeps", "--no-cycles", "--method", "constant_eye", "--method", "per_pixel_eye",
             "--out", str(tmp_path / "out"), "--strict"]
     assert cli.main(args) == 1
     document = json.loads((tmp_path / "out" / "metrics.json").read_text())

@@ -106,7 +106,11 @@ def _cubemap_renderer(scene: Scene):
 
 
 def _object_mask(scene: Scene, ss: int):
-    """bool [H, W]: the cube-map renderer's coverage on the ``ss x ss`` grid (the scores' mask)."""
+    """bool [H, W]: the cube-map renderer's coverage on the ``ss x ss`` grid (the scores' mask); all False
+    for a scene without objects (the background alone, a restricted comparison of two truths)."""
+    if not scene.objects:
+        width, height = scene.camera.resolution
+        return np.zeros((height, width), bool)
     return Renderer(scene).render("per_pixel_eye", ss=ss).mask
 
 

@@ -47,7 +47,7 @@ class ReportSettings:
     pixel_ss: int | None = 16
     pixel_seeds: tuple[int, ...] = (0, 1)
     # the second truth (Blender's Cycles, compare.truth.cycles): spp per seed, and its seeds; None: not rendered
-    cycles_spp: int | None = 512
+    cycles_spp: int | None = None
     cycles_seeds: tuple[int, ...] = (0, 1)
 
     def chosen_methods(self) -> tuple[MethodSpec, ...]:
@@ -68,7 +68,7 @@ class ReportSettings:
 # stratified ss 16 x 2 seeds (at 192 px, floors 58-78 dB): flat_mirror gains 12.4 dB from 16 to 256 spp and
 # 6.0 from 256 to 1024 against it, against the fixed ss 4 grid 3.1 and 0.2; against a fixed ss 16 grid
 # 11.2 and 3.6 (fixed grids alias alike in every pixel)
-FULL = ReportSettings(width=192, ss=4)
+FULL = ReportSettings(width=192, ss=4, cycles_spp=512)
 QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, cycles_spp=128)
 
 
