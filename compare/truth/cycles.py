@@ -51,7 +51,7 @@ import numpy as np
 
 from envmap_core.environment import box_walls, environment_cubemap, environment_equirect
 from envmap_core.image_io import ImageError, read_image, write_image
-from envmap_core.scene import Glass, Mirror, Scene, Texture, scene_digest
+from envmap_core.scene import Glass, Mirror, Scene, Texture, resolve_path, scene_digest
 
 from compare.engines.gltf import check_expressible, export_gltf
 from compare.errors import InputError
@@ -126,7 +126,7 @@ def _surface(scene: Scene, index: int) -> dict:
     if isinstance(material, Glass):
         return {"type": "glass", "ior": float(material.ior)}
     if isinstance(material, Texture):
-        return {"type": "texture"}
+        return {"type": "texture"}                        # its image: written by write_job
     raise InputError(f"{scene.path.name}: objects[{index}].material.type: {material.type!r} has no Cycles surface")
 
 
@@ -167,8 +167,20 @@ def write_job(scene: Scene, folder: str | os.PathLike, *, spp: int, seed: int, m
         write_image(image, environment_equirect(scene))
         world = {"type": "equirect", "image": str(image)}
     depth = groundtruth.default_max_depth(scene) if max_depth is None else max_depth
+    objects = {obj.name: _surface(scene, i) for i, obj in enumerate(scene.objects)}
+    for index, obj in enumerate(scene.objects):
+        if isinstance(obj.material, Texture):
+            # linear float texels: Cycles keeps an 8-bit sRGB image as bytes and decodes after its bilinear
+            # filter, where Mitsuba (and a GPU's sRGB texture) decodes before: 1.5 % darker on room_furniture's
+            # pillar, 12 dB below the floors. The decode is the standard curve, which Blender's own matches.
+            image = folder / f"texture_{index}.exr"
+            try:
+                write_image(image, read_image(resolve_path(scene.path, obj.material.image)))
+            except ImageError as error:
+                raise InputError(f"{scene.path.name}: objects[{index}].material.image: {error}") from None
+            objects[obj.name]["image"] = str(image)
     job = {"gltf": str(exported.gltf),
-           "objects": {obj.name: _surface(scene, i) for i, obj in enumerate(scene.objects)},
+           "objects": objects,
            "walls": walls, "world": world, "resolution": list(scene.camera.resolution),
            "spp": int(spp), "seed": int(seed), "bounces": blender_bounces(depth),
            "clip_end": max(1.0e9, 2.0 * reach), "threads": threads, "output": str(folder / "cycles.exr")}

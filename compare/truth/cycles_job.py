@@ -17,8 +17,9 @@ is one failed render). The job (written by :func:`compare.truth.cycles.job`) nam
       ``roughconductor``; not ``Multiscatter GGX``) at roughness r (Cycles squares it: alpha = r^2);
       r = 0 is a delta mirror;
     - ``{"type": "glass", "ior": n}``: a ``Glass BSDF``, white, roughness 0, ``ior`` n, two-sided;
-    - ``{"type": "texture"}``: an ``Emission`` of the importer's base-colour image (its own sRGB
-      decoding, bilinear, extended at the edges), strength 1, and no reflection.
+    - ``{"type": "texture", "image": path}``: an ``Emission`` of the linear float image (or, without
+      ``image``, the importer's base-colour image), bilinear, extended at the edges, strength 1, and no
+      reflection. Linear texels, because Cycles filters an 8-bit sRGB image before decoding it.
 ``walls``
     Emissive rectangles: each a 4x4 ``matrix`` taking the square ``[-1, 1]^2`` (z = 0, normal +z) to
     the project's world (+Y up) and a linear ``image`` (the padded cube face, float32 EXR) over its
@@ -140,7 +141,9 @@ def _replace_materials(objects: dict) -> None:
             glass.inputs["IOR"].default_value = float(spec["ior"])
             surface = glass.outputs["BSDF"]
         elif spec["type"] == "texture":
-            image = _base_colour_image(old)
+            image = _base_colour_image(old) if "image" not in spec else bpy.data.images.load(spec["image"])
+            if "image" in spec:
+                image.colorspace_settings.name = "Linear Rec.709"
             texture = _image_texture(tree, image)
             uv = tree.nodes.new("ShaderNodeUVMap")
             tree.links.new(uv.outputs["UV"], texture.inputs["Vector"])
