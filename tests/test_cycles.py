@@ -194,3 +194,50 @@ def test09_glass_ball_agrees(scenes_dir):
     mask = _mask(scene)
     psnr, floor = _agreement(scene, _mitsuba(scene, ss=8), _cycles(scene, 256), mask)
     assert psnr >= 45.0, (psnr, floor)
+
+
+@pytest.mark.slow
+def test10_a_translation_difference_is_flagged_with_its_cause(scenes_dir, tmp_path):
+    """Cycles given the glass sphere at ior 1.6 where Mitsuba renders 1.5 (what a translator that lost
+    the ior would do), with the restricted comparisons paired the same way: the scene is flagged, the
+    background alone agrees, and the cause is the first depth at which they part, the light after one
+    scattering (the entry's Fresnel reflection and the refraction). Fails when the flag misses a 0.1
+    ior error, or the cause search takes the wrong restriction (the cause is the first restriction that
+    disagrees: here max_depth 3, refract in and out, where the entry's reflection alone, 4 % against
+    5.3 %, stays inside the floors at max_depth 2)."""
+    from compare.engine import plans
+    from compare.engine.cases import AgreementCase, CyclesReference, PixelIntegral
+    from compare.engine.run import run_cases
+    from compare.report import agreement
+
+    right = _scene(scenes_dir, "glass_sphere", 32)
+    glass = dataclasses.replace(right.objects[0].material, ior=1.6)
+    wrong = dataclasses.replace(right, objects=(dataclasses.replace(right.objects[0], material=glass),))
+    pairs = [(None, right, wrong)] + [(r.name, r.scene, w.scene) for r, w in
+                                       zip(plans.restrictions(right), plans.restrictions(wrong))]
+    cases = [AgreementCase(f"glass/{name}", a, CyclesReference(b, 64, (0, 1), mask_ss=2), PixelIntegral(a, 4, (0, 1)),
+                           tag=(plans.AGREEMENT, "glass", name)) for name, a, b in pairs]
+    results = run_cases(cases, cache_dir=tmp_path)
+    line = agreement.scene_agreement(results, plans.restrictions(right))
+    by_name = {c["restriction"]: c for c in line["restrictions"]}
+    assert line["flagged"] and by_name["background"]["agrees"] is True, line
+    first = next(r for r in plans.restrictions(right) if by_name[r.name]["agrees"] is False)
+    assert first.name in ("max_depth 2", "max_depth 3") and line["cause"] == first.cause, line["cause"]
+
+
+@pytest.mark.slow
+def test11_the_report_carries_the_agreement_line(tmp_path):
+    """``report --quick`` on flat_mirror: metrics.json's scene entry has the agreement (Mitsuba against
+    Cycles, both floors, agreeing), the page shows the line, and ``--no-cycles`` leaves it out. Fails when
+    the agreement case is not planned, not scored or not presented."""
+    from compare import cli
+    scene = Path(__file__).resolve().parent.parent / "scenes" / "flat_mirror.toml"
+    args = ["report", str(scene), "--quick", "--no-sweeps", "--method", "per_pixel_eye", "--cache", str(tmp_path / "c")]
+    assert cli.main([*args, "--out", str(tmp_path / "with"), "--strict"]) in (0, 1)
+    document = json.loads((tmp_path / "with" / "metrics.json").read_text())
+    line = document["scenes"][0]["agreement"]
+    assert line["flagged"] is False and line["measured"]["agrees"] is True, line
+    assert line["measured"]["floors"]["mitsuba"] and line["measured"]["floors"]["cycles"]
+    assert 'data-agreement="measured"' in (tmp_path / "with" / "index.html").read_text()
+    assert cli.main([*args, "--out", str(tmp_path / "without"), "--no-cycles"]) in (0, 1)
+    assert json.loads((tmp_path / "without" / "metrics.json").read_text())["scenes"][0]["agreement"] is None

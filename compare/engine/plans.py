@@ -16,6 +16,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from envmap_core.methods import MethodSpec
+from envmap_core.environment import environment_cubemap
 from envmap_core.scene import Scene
 
 from compare.engine import timing
@@ -23,6 +24,7 @@ from compare.engine.cases import AgreementCase, Case, CyclesReference, GridRefer
 from compare.engine.selection import (FULL, QUICK, ReportSettings, pixel_reference, reference, scene_has_glass,
                                       method_variants, variant_slug)
 from compare.truth import cycles
+from compare.truth.groundtruth import default_max_depth
 
 __all__ = ["TWO_TRANSMISSIONS", "AGREEMENT", "report_cases", "agreement_case", "Restriction", "restrictions", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
            "check_cases"]
@@ -69,13 +71,16 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[Case
 
 def agreement_case(scene: Scene, settings: ReportSettings, restriction: "Restriction | None" = None) -> AgreementCase:
     """Mitsuba's truth of ``scene`` (its :func:`pixel_reference`: unbiased, with its floor from its seeds)
-    scored against Cycles' (``settings.cycles_spp`` per seed of ``settings.cycles_seeds``), both on the
-    methods' object mask. ``restriction``: on that restricted scene instead (:func:`restrictions`).
+    scored against Cycles' (``settings.cycles_spp`` per seed of ``settings.cycles_seeds``;
+    ``settings.cycles_hdr_spp`` where the environment is brighter than 1), both on the methods' object mask. ``restriction``: on that restricted scene instead (:func:`restrictions`).
     Tag: ``(AGREEMENT, scene name, restriction name or None)``."""
     target = scene if restriction is None else restriction.scene
     label = "" if restriction is None else f" ({restriction.name})"
+    spp = settings.cycles_spp
+    if settings.cycles_hdr_spp and float(environment_cubemap(scene).faces.max()) > 1.0:
+        spp = settings.cycles_hdr_spp
     return AgreementCase(f"{scene.name}/mitsuba vs cycles{label}", target,
-                         CyclesReference(target, settings.cycles_spp, settings.cycles_seeds, mask_ss=settings.ss),
+                         CyclesReference(target, spp, settings.cycles_seeds, mask_ss=settings.ss),
                          pixel_reference(target, settings),
                          tag=(AGREEMENT, scene.name, None if restriction is None else restriction.name))
 
@@ -83,32 +88,38 @@ def agreement_case(scene: Scene, settings: ReportSettings, restriction: "Restric
 @dataclass(frozen=True)
 class Restriction:
     """A restricted comparison of the two truths: ``scene`` with part of it left out. ``name`` says
-    which part (``"background"``, ``"one bounce"``, ``"object <name>"``); ``cause``, what a
+    which part (``"background"``, ``"object <name>"``, ``"max_depth <d>"``); ``cause``, what a
     disagreement there points at."""
     name: str
     scene: Scene
     cause: str
 
 
+MAX_DEPTH_STEPS = 4     # the depth ladder of restrictions(): at most this many depths, from 2 up
+
+
 def restrictions(scene: Scene) -> list[Restriction]:
     """The restricted comparisons that find where two truths of ``scene`` part, in the order a cause is
-    sought: the environment alone (no objects: the camera, the axes, the environment's lookup), the
-    first bounce alone (``max_depth = 2``: each surface's BSDF on the light it reflects or lets through
-    once), then each object alone (its translation: mesh, material, export), each at the scene's own
-    depth. Where every restricted comparison agrees, the cause lies in what they leave out: the light
-    that travels between objects or bounces more than once."""
+    sought: the environment alone (no objects: the camera, the axes, the environment's lookup); each
+    object alone, at the scene's depth (its translation: mesh, material, export), where there are
+    several; then the scene at ``max_depth`` 2, 3, ... (at most :data:`MAX_DEPTH_STEPS` depths below the
+    scene's own): the first depth at which they part says after how many scatterings the light differs.
+    Where every restricted comparison agrees, the cause lies in what they leave out: the light that
+    travels between objects or scatters more often than the ladder reached."""
     out = [Restriction("background", dataclasses.replace(scene, objects=()),
                        "the environment or the camera: the background alone disagrees (axes, the environment's "
                        "lookup, the camera's projection)")]
-    depth = scene.groundtruth.max_depth
-    if depth is None or depth > 2:
-        out.append(Restriction("one bounce", dataclasses.replace(
-            scene, groundtruth=dataclasses.replace(scene.groundtruth, max_depth=2)),
-            "a surface's BSDF: the first bounce alone disagrees"))
     if len(scene.objects) > 1:
         for obj in scene.objects:
             out.append(Restriction(f"object {obj.name}", dataclasses.replace(scene, objects=(obj,)),
                                    f"the object {obj.name!r} (its mesh, material or export): it alone disagrees"))
+    depth = default_max_depth(scene)
+    for d in range(2, min(depth, 2 + MAX_DEPTH_STEPS)):
+        below = "the camera's first hit" if d == 2 else f"max_depth {d - 1}"
+        out.append(Restriction(f"max_depth {d}", dataclasses.replace(
+            scene, groundtruth=dataclasses.replace(scene.groundtruth, max_depth=d)),
+            f"the light after {d - 1} scattering{'s' if d > 2 else ''}: the two agree up to {below} and part at "
+            f"max_depth {d} (a BSDF, or where a path meets a surface {d - 1} times)"))
     return out
 
 

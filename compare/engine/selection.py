@@ -49,6 +49,10 @@ class ReportSettings:
     # the second truth (Blender's Cycles, compare.truth.cycles): spp per seed, and its seeds; None: not rendered
     cycles_spp: int | None = None
     cycles_seeds: tuple[int, ...] = (0, 1)
+    # ... and spp for a scene whose environment is brighter than 1 (a sun): its light arrives through rare
+    # paths, whose error two seeds at cycles_spp underestimate (sun_glass at 96 px, 128 spp: 25.3 dB against
+    # a 31.7 dB floor; 1024 spp: 30.5 against 32.4); None: cycles_spp
+    cycles_hdr_spp: int | None = None
 
     def chosen_methods(self) -> tuple[MethodSpec, ...]:
         """The methods the report measures: ``methods``, or every registered one at its defaults."""
@@ -68,8 +72,9 @@ class ReportSettings:
 # stratified ss 16 x 2 seeds (at 192 px, floors 58-78 dB): flat_mirror gains 12.4 dB from 16 to 256 spp and
 # 6.0 from 256 to 1024 against it, against the fixed ss 4 grid 3.1 and 0.2; against a fixed ss 16 grid
 # 11.2 and 3.6 (fixed grids alias alike in every pixel)
-FULL = ReportSettings(width=192, ss=4, cycles_spp=512)
-QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, cycles_spp=128)
+FULL = ReportSettings(width=192, ss=4, cycles_spp=512, cycles_hdr_spp=2048)
+QUICK = ReportSettings(width=96, ss=2, ladder_spp=timing.QUICK_LADDER_SPP, quick=True, cycles_spp=128,
+                       cycles_hdr_spp=1024)
 
 
 

@@ -6,9 +6,9 @@ and the EV error) of Mitsuba's truth scored against Cycles' (the agreement case 
 spread) and the floor they meet at when both are right (:func:`compare.scoring.metrics.combined_floor`).
 The scene is *flagged* when the two part by more than that allows
 (:func:`compare.scoring.metrics.truths_agree` is False). A flagged scene's restricted comparisons
-(:func:`compare.engine.plans.restrictions`: the background alone, one bounce, each object alone)
-name the likely cause: the first of them that disagrees too, or, where all agree, the light that
-travels between objects or bounces more than once. A comparison without an object mask (the
+(:func:`compare.engine.plans.restrictions`: the background alone, each object alone, then the
+scene at max_depth 2, 3, ...) name the likely cause: the first of them that disagrees too, or,
+where all agree, the light that travels between objects or scatters more often than they reached. A comparison without an object mask (the
 background alone) is judged on the whole image.
 """
 
@@ -22,8 +22,8 @@ from compare.scoring import metrics
 
 __all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "flagged_scenes"]
 
-UNEXPLAINED = ("the light between objects or after more than one bounce: every restricted comparison agrees "
-               "(the scene's depth, its interreflections)")
+UNEXPLAINED = ("the light between objects or after more scatterings than the restricted comparisons reached: "
+               "every one of them agrees")
 _SCORES = ("psnr", "psnr_masked", "flip_masked", "hdr_flip_masked", "ev_error_masked")
 
 
@@ -44,13 +44,13 @@ def comparison(result: CaseResult) -> dict[str, Any]:
     if not result.ok:
         return {**out, "error": result.error, "agrees": None}
     masked = bool(result.mask is not None and result.mask.any())
-    floors = {"mitsuba": _finite(result.truth.get("noise_floor_psnr")),
-              "cycles": _finite(cycles_info.get("noise_floor_psnr"))}
-    combined = metrics.combined_floor(floors["mitsuba"], floors["cycles"])
+    raw = (result.truth.get("noise_floor_psnr"), cycles_info.get("noise_floor_psnr"))   # inf: noise-free
+    floors = {"mitsuba": _finite(raw[0]), "cycles": _finite(raw[1])}
+    combined = metrics.combined_floor(*raw)
     judged = result.scores.get("psnr_masked" if masked else "psnr")
     return {**out, **{k: result.scores.get(k) for k in _SCORES}, "masked": masked, "judged_on":
             "psnr_masked" if masked else "psnr", "floors": {**floors, "combined": _finite(combined)},
-            "agrees": metrics.truths_agree(judged, (floors["mitsuba"], floors["cycles"])),
+            "agrees": metrics.truths_agree(judged, raw),
             "mitsuba": {k: result.truth.get(k) for k in ("integrator", "ss", "spp", "seeds", "jitter", "sampler",
                                                            "max_depth")}}
 
