@@ -294,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     report_sweeps.add_argument("--no-sweeps", action="store_true", help="leave the stability sweeps out")
     report.add_argument("--no-cycles", action="store_true",
                         help="leave the second truth out (Blender's Cycles against Mitsuba, one line per scene)")
+    report.add_argument("--against-cycles", action="store_true",
+                        help="also score every method against Cycles' truth: a column and whether the methods' "
+                             "ranking holds against the other truth")
     report.add_argument("--strict", action="store_true",
                         help="exit 1 when a scene's claim ([[expect]] in its file) is false, or when Mitsuba's and "
                              "Cycles' truths of a scene disagree by more than their floors allow")
@@ -630,6 +633,8 @@ def _cmd_report(args) -> int:
     settings = dataclasses.replace(settings, methods=_chosen_methods(args.methods, args.param), timing=args.timing)
     if args.no_cycles:
         settings = dataclasses.replace(settings, cycles_spp=None)
+    elif args.against_cycles:
+        settings = dataclasses.replace(settings, against_cycles=True)
     scenes = selection.scene_files(args.scenes, scenes_dir=REPO_SCENES)
     if args.no_sweeps or (args.scenes and not args.sweeps):
         sweeps = []

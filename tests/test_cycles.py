@@ -228,8 +228,9 @@ def test10_a_translation_difference_is_flagged_with_its_cause(scenes_dir, tmp_pa
 @pytest.mark.slow
 def test11_the_report_carries_the_agreement_line(tmp_path):
     """``report --quick`` on flat_mirror: metrics.json's scene entry has the agreement (Mitsuba against
-    Cycles, both floors, agreeing), the page shows the line, and ``--no-cycles`` leaves it out. Fails when
-    the agreement case is not planned, not scored or not presented."""
+    Cycles, both floors, agreeing), the page shows the line, ``--no-cycles`` leaves it out, and
+    ``--against-cycles`` scores each method against Cycles too, with the ranking. Fails when the
+    agreement case is not planned, not scored or not presented, or the methods' second scores are lost."""
     from compare import cli
     scene = Path(__file__).resolve().parent.parent / "scenes" / "flat_mirror.toml"
     args = ["report", str(scene), "--quick", "--no-sweeps", "--method", "per_pixel_eye", "--cache", str(tmp_path / "c")]
@@ -241,3 +242,14 @@ def test11_the_report_carries_the_agreement_line(tmp_path):
     assert 'data-agreement="measured"' in (tmp_path / "with" / "index.html").read_text()
     assert cli.main([*args, "--out", str(tmp_path / "without"), "--no-cycles"]) in (0, 1)
     assert json.loads((tmp_path / "without" / "metrics.json").read_text())["scenes"][0]["agreement"] is None
+    # --against-cycles: the methods against Cycles too, and their ranking there (two methods: a ranking)
+    two = [*args, "--method", "constant_eye", "--out", str(tmp_path / "against"), "--against-cycles"]
+    assert cli.main(two) in (0, 1)
+    entry = json.loads((tmp_path / "against" / "metrics.json").read_text())["scenes"][0]
+    scores = {m["label"]: (m["psnr_masked"], m["cycles"]["psnr_masked"]) for m in entry["methods"]}
+    assert set(scores) == {"per_pixel_eye", "constant_eye"}
+    # the two truths agree far above both methods' errors: each scores the same against either (to 0.2 dB),
+    # and the order holds (per_pixel_eye 5 dB ahead)
+    assert all(abs(a - b) < 0.2 for a, b in scores.values()), scores
+    assert scores["per_pixel_eye"][1] > scores["constant_eye"][1] + 3.0, scores
+    assert entry["cycles_ranking"]["changed"] == [] and entry["cycles_ranking"]["cycles"][0] == "per_pixel_eye"

@@ -26,11 +26,12 @@ from compare.engine.selection import (FULL, QUICK, ReportSettings, pixel_referen
 from compare.truth import cycles
 from compare.truth.groundtruth import default_max_depth
 
-__all__ = ["TWO_TRANSMISSIONS", "AGREEMENT", "report_cases", "agreement_case", "Restriction", "restrictions", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
+__all__ = ["TWO_TRANSMISSIONS", "AGREEMENT", "CYCLES", "report_cases", "agreement_case", "cycles_reference", "Restriction", "restrictions", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
            "check_cases"]
 
 TWO_TRANSMISSIONS = "two_transmissions"     # the second truth of glass scenes (compare.truth.groundtruth.PATHS)
 AGREEMENT = "agreement"                     # Mitsuba's truth against Cycles' (compare.truth.cycles)
+CYCLES = "cycles"                           # a method's image against Cycles' truth (report --against-cycles)
 
 
 # ---------------------------------------------------------------------------- the report
@@ -45,8 +46,12 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[Case
     also gets its :func:`agreement_case`: the ladder's truth (the pixel integral, or a rough scene's
     path-traced reference) against Cycles'.
 
+    With ``settings.against_cycles`` too, every method variant is also scored against that Cycles truth
+    (untimed).
+
     Tags: ``("method", scene name, method, fresnel)``, ``(TWO_TRANSMISSIONS, scene name, method,
-    fresnel)``, ``("path", scene name, spp)`` and ``(AGREEMENT, scene name, None)``.
+    fresnel)``, ``("path", scene name, spp)``, ``(AGREEMENT, scene name, None)`` and ``(CYCLES, scene
+    name, method, fresnel)``.
     """
     cases: list[Case] = []
     methods = settings.chosen_methods()
@@ -66,7 +71,24 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[Case
                                   flip_map=True, tag=("path", scene.name, spp)))
         if settings.cycles_spp and cycles.unsupported(scene) is None:
             cases.append(agreement_case(scene, settings))
+            if settings.against_cycles:
+                # the same images against the second truth (untimed): does a method's ranking hold there?
+                truth = cycles_reference(scene, settings)
+                for method, fresnel in method_variants(scene, methods):
+                    cases.append(MethodCase(f"{scene.name}/{variant_slug(method, fresnel)} vs {CYCLES}", scene, truth,
+                                            method, fresnel=fresnel, ss=settings.ss,
+                                            tag=(CYCLES, scene.name, method, fresnel)))
     return cases
+
+
+def cycles_reference(scene: Scene, settings: ReportSettings) -> CyclesReference:
+    """The scene's Cycles truth at ``settings``: ``settings.cycles_spp`` per seed of ``settings.cycles_seeds``
+    (``settings.cycles_hdr_spp`` where the environment is brighter than 1: a sun), its object mask on the
+    methods' grid."""
+    spp = settings.cycles_spp
+    if settings.cycles_hdr_spp and float(environment_cubemap(scene).faces.max()) > 1.0:
+        spp = settings.cycles_hdr_spp
+    return CyclesReference(scene, spp, settings.cycles_seeds, mask_ss=settings.ss)
 
 
 def agreement_case(scene: Scene, settings: ReportSettings, restriction: "Restriction | None" = None) -> AgreementCase:
@@ -76,11 +98,7 @@ def agreement_case(scene: Scene, settings: ReportSettings, restriction: "Restric
     Tag: ``(AGREEMENT, scene name, restriction name or None)``."""
     target = scene if restriction is None else restriction.scene
     label = "" if restriction is None else f" ({restriction.name})"
-    spp = settings.cycles_spp
-    if settings.cycles_hdr_spp and float(environment_cubemap(scene).faces.max()) > 1.0:
-        spp = settings.cycles_hdr_spp
-    return AgreementCase(f"{scene.name}/mitsuba vs cycles{label}", target,
-                         CyclesReference(target, spp, settings.cycles_seeds, mask_ss=settings.ss),
+    return AgreementCase(f"{scene.name}/mitsuba vs cycles{label}", target, cycles_reference(target, settings),
                          pixel_reference(target, settings),
                          tag=(AGREEMENT, scene.name, None if restriction is None else restriction.name))
 

@@ -53,6 +53,8 @@ class ReportSettings:
     # paths, whose error two seeds at cycles_spp underestimate (sun_glass at 96 px, 128 spp: 25.3 dB against
     # a 31.7 dB floor; 1024 spp: 30.5 against 32.4); None: cycles_spp
     cycles_hdr_spp: int | None = None
+    # every method variant also scored against the Cycles truth (report --against-cycles): its ranking there
+    against_cycles: bool = False
 
     def chosen_methods(self) -> tuple[MethodSpec, ...]:
         """The methods the report measures: ``methods``, or every registered one at its defaults."""

@@ -59,7 +59,7 @@ from envmap_core.scene import Scene, dump_scene, scene_digest
 from compare import engine, pages
 from compare.engine import timing
 from compare.engine.cases import MethodCase, PathCase
-from compare.engine.plans import AGREEMENT, TWO_TRANSMISSIONS
+from compare.engine.plans import AGREEMENT, CYCLES, TWO_TRANSMISSIONS
 from compare.engine.profile import Part, Profile, Recorder
 from compare.engine.selection import FULL, QUICK, ReportSettings, scene_has_glass, variant_slug
 from compare.errors import InputError
@@ -85,7 +85,9 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     folder = out_dir / scene.name
     folder.mkdir(parents=True, exist_ok=True)
     second = {(r.case.tag[2], r.case.tag[3]): r for r in results if r.case.tag[0] == TWO_TRANSMISSIONS}
-    results = [r for r in results if r.case.tag[0] not in (TWO_TRANSMISSIONS, AGREEMENT)]   # agreement: its own line
+    against_cycles = {(r.case.tag[2], r.case.tag[3]): r for r in results if r.case.tag[0] == CYCLES}
+    # agreement: its own line (write_pages); against Cycles: a column and the ranking
+    results = [r for r in results if r.case.tag[0] not in (TWO_TRANSMISSIONS, AGREEMENT, CYCLES)]
     method_results = [r for r in results if isinstance(r.case, MethodCase)]
     reference = _reference_image(method_results or results)
     gt_info = dict((method_results or results)[0].reference) if results else {}
@@ -127,6 +129,7 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
                             "label": label, "slug": slug, "seconds": result.seconds, "timing": result.timing,
                             "engine": method.method.is_engine, "device": result.timing.get("device"),
                             **result.scores, TWO_TRANSMISSIONS: _second_scores(second.get((method, fresnel))),
+                            CYCLES: _second_scores(against_cycles.get((method, fresnel))),
                             "at_floor": metrics.at_floor(result.scores.get("psnr_masked"), floors["methods"]),
                             "pixel_integral": against})
         else:
@@ -164,11 +167,26 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
             "mask_pixels": int(mask.sum()) if mask is not None else 0,
             "absdiff_scale": vmax, "groundtruth": gt_info, "ladder_groundtruth": ladder_gt, "floors": floors,
             "truth_max_depth": scene.groundtruth.max_depth,
-            "methods": entries, "ladder": ladder_entries,
+            "methods": entries, "ladder": ladder_entries, "cycles_ranking": _cycles_ranking(entries),
             "failed": failures, "equal_time": equal, "toml": dump_scene(scene)}
     if linear and _ships_linear(entry):
         _write_text(folder / "linear.js", pages.linear_script(linear))
     return entry
+
+
+def _cycles_ranking(entries: Sequence[dict]) -> dict[str, Any] | None:
+    """The methods ranked by masked PSNR against Mitsuba and against Cycles (``report --against-cycles``):
+    both orders (labels, best first) and ``changed``, the labels whose rank differs, each with its rank
+    in both. None without scores against Cycles."""
+    scored = [e for e in entries if e.get(CYCLES) and e.get("psnr_masked") is not None
+              and math.isfinite(e["psnr_masked"]) and math.isfinite(e[CYCLES].get("psnr_masked", math.nan))]
+    if not scored:
+        return None
+    mitsuba = [e["label"] for e in sorted(scored, key=lambda e: -e["psnr_masked"])]
+    blender = [e["label"] for e in sorted(scored, key=lambda e: -e[CYCLES]["psnr_masked"])]
+    changed = [{"label": label, "mitsuba": mitsuba.index(label) + 1, "cycles": blender.index(label) + 1}
+               for label in mitsuba if mitsuba.index(label) != blender.index(label)]
+    return {"mitsuba": mitsuba, "cycles": blender, "changed": changed}
 
 
 def _ships_linear(entry: dict) -> bool:
@@ -213,7 +231,8 @@ def _finite_or_none(value) -> float | None:
 
 
 def _second_scores(result: engine.CaseResult | None) -> dict[str, float] | None:
-    """The masked scores against the two-transmission truth (None where there is none, or it failed)."""
+    """The masked scores against a second truth, the two-transmission one or Cycles' (None where there
+    is none, or it failed)."""
     if result is None or not result.ok:
         return None
     return {k: result.scores[k] for k in ("psnr_masked", "ssim_masked", "flip_masked", "hdr_flip_masked",
@@ -436,6 +455,14 @@ def _agreement_text(line: dict) -> str:
             + ("; they agree" if c["agrees"] else "; they disagree" if c["agrees"] is False else "") + ".")
 
 
+def _ranking_text(ranking: dict) -> str:
+    """Which methods rank otherwise against Cycles than against Mitsuba, as one sentence."""
+    if not ranking["changed"]:
+        return f"the methods rank the same against both truths ({len(ranking['mitsuba'])} images)."
+    moves = ", ".join(f"{c['label']} {c['mitsuba']} -> {c['cycles']}" for c in ranking["changed"])
+    return f"ranks change (by masked PSNR, Mitsuba -> Cycles): {moves}."
+
+
 def _csv_number(value) -> str:
     if value is None:
         return ""
@@ -520,6 +547,8 @@ def _summary_markdown(document: dict) -> str:
         if r.get("agreement") is not None:
             lines += ["", f"Second truth: {_agreement_text(r['agreement'])}"
                       + (f" **Flagged**: likely cause: {r['agreement']['cause']}." if r["agreement"].get("flagged") else "")]
+        if r.get("cycles_ranking"):
+            lines += ["", "Against Cycles: " + _ranking_text(r["cycles_ranking"])]
     lines += _ceilings_markdown(document.get("ceilings") or [])
     if document["sweeps"]:
         quick = " (quick runs: few points, small images)" if any(s["quick"] for s in document["sweeps"]) else ""
@@ -599,7 +628,7 @@ def _html(document: dict) -> str:
         floor_margin=f"{metrics.FLOOR_MARGIN_DB:g}",
         data=json.dumps(pages.json_safe(viewer_data)).replace("</", "<\\/"), profile=_profile_rows(document["system"]["profile"]),
         ceiling_rows=_ceiling_rows(document.get("ceilings") or []), ceiling_note=_CEILING_NOTE,
-        agreement_text=_agreement_text,
+        agreement_text=_agreement_text, ranking_text=_ranking_text,
         executor_text=_executor_text(
             document["system"]["executor"]), metric_columns=(("psnr", 2), ("ssim", 4), ("flip", 4), ("hdr_flip", 4),
                                                              ("relmse", 4), ("ev_error", 3)),
