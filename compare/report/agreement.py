@@ -20,7 +20,7 @@ from typing import Any, Sequence
 from compare.engine import CaseResult
 from compare.scoring import metrics
 
-__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "flagged_scenes"]
+__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "HDR_CAVEAT", "flagged_scenes"]
 
 UNEXPLAINED = ("the light between objects or after more scatterings than the restricted comparisons reached: "
                "every one of them agrees")
@@ -55,12 +55,18 @@ def comparison(result: CaseResult) -> dict[str, Any]:
                                                            "max_depth")}}
 
 
-def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] = ()) -> dict[str, Any]:
+HDR_CAVEAT = ("; or the references' own noise, which two seeds' spread understates where the light arrives "
+              "through rare paths (an environment brighter than 1: a sun): more samples on either side tell")
+
+
+def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] = (), *,
+                    hdr: bool = False) -> dict[str, Any]:
     """A scene's agreement line from its agreement results (the scene's own, tag ``(..., None)``, and
     its restricted ones, tagged with the restriction's name) and the restrictions run
     (:class:`compare.engine.plans.Restriction`, in the order a cause is sought): the scene's
-    :func:`comparison`, ``flagged``, ``cause`` (None unless flagged) and ``restrictions`` (each one's
-    comparison)."""
+    :func:`comparison`, ``flagged``, ``cause`` (None unless flagged; with ``hdr``, an environment
+    brighter than 1, it also names the references' noise, :data:`HDR_CAVEAT`) and ``restrictions``
+    (each one's comparison)."""
     main = next((r for r in results if r.case.tag[2] is None), None)
     if main is None:
         return {"measured": None, "flagged": False, "cause": None, "restrictions": []}
@@ -74,6 +80,8 @@ def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] =
         if cause is None:
             cause = (UNEXPLAINED if ordered and all(c.get("agrees") for c in ordered)
                      else "not found: the restricted comparisons did not run or could not be judged")
+        if hdr:
+            cause += HDR_CAVEAT
     return {"measured": measured, "flagged": flagged, "cause": cause, "restrictions": ordered}
 
 

@@ -15,7 +15,11 @@ is one failed render). The job (written by :func:`compare.truth.cycles.job`) nam
     - ``{"type": "mirror", "roughness": r}``: a ``Glossy BSDF`` (no Fresnel: Mitsuba's
       ``conductor`` with ``material = "none"``), white, ``GGX`` (single scattering, as Mitsuba's
       ``roughconductor``; not ``Multiscatter GGX``) at roughness r (Cycles squares it: alpha = r^2);
-      r = 0 is a delta mirror;
+      r = 0 is a delta mirror. One difference stays: Cycles' GGX shadowing-masking is Smith's
+      height-correlated ``1 / (1 + L(i) + L(o))``, Mitsuba's the separable ``G1(i) G1(o)``; the two
+      give the same albedo up to r = 0.25 and differ at grazing angles above (r = 0.8 at cos 0.2:
+      11 % brighter in Cycles, a numpy integration of both): rough_spheres' r = 0.8 sphere alone is
+      4 dB below the floors, the others agree;
     - ``{"type": "glass", "ior": n}``: a ``Glass BSDF``, white, roughness 0, ``ior`` n, two-sided;
     - ``{"type": "texture", "image": path}``: an ``Emission`` of the linear float image (or, without
       ``image``, the importer's base-colour image), bilinear, extended at the edges, strength 1, and no
