@@ -39,16 +39,21 @@ def test01_report_cases_name_both_references():
     settings = dataclasses.replace(selection.QUICK, width=32, methods=None)
     cases = plans.report_cases([scene], settings)
     ladder = {c.reference for c in cases if isinstance(c, engine.PathCase)}
-    grid = {c.reference for c in cases if isinstance(c, engine.MethodCase) and c.reference.paths == "all"}
+    grid = {c.reference for c in cases if isinstance(c, engine.MethodCase)
+            and isinstance(c.reference, engine.GridReference) and c.reference.paths == "all"}
     assert ladder == {engine.PixelIntegral(scene, 16, (0, 1))}
     assert grid == {engine.GridReference(scene, 2, floor=True)}
     assert selection.FULL.pixel_ss == 16 and selection.FULL.pixel_seeds == (0, 1)
     # without a pixel grid the ladder shares the methods' reference, floor and all
     cases = plans.report_cases([scene], dataclasses.replace(settings, pixel_ss=None))
-    assert {c.reference for c in cases if c.reference.paths == "all"} == {engine.GridReference(scene, 2, floor=True)}
+    assert {c.reference for c in cases if getattr(c.reference, "paths", None) == "all"} == \
+        {engine.GridReference(scene, 2, floor=True)}
+    # the second truth: the ladder's reference against Cycles (its own reference kind)
+    agreement = [c for c in cases if isinstance(c, engine.AgreementCase)]
+    assert len(agreement) == 1 and agreement[0].truth == engine.GridReference(scene, 2, floor=True)
     # a rough scene's path-traced reference is a pixel integral already, with its seeds' floor
     rough = _scene("rough_floor", 32)
-    references = {c.reference for c in plans.report_cases([rough], settings)}
+    references = {c.reference for c in plans.report_cases([rough], settings) if not isinstance(c, engine.AgreementCase)}
     assert references == {engine.PathReference(rough, settings.reference_spp, settings.reference_seeds, mask_ss=2)}
 
 
