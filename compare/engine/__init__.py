@@ -1,7 +1,8 @@
 """The case engine: every image made and scored for the report, the sweeps and the check.
 
-- :mod:`~compare.engine.cases`: the data, ``GridReference | PixelIntegral | PathReference`` and
-  ``MethodCase | PathCase``, and :class:`~compare.engine.cases.CaseResult`;
+- :mod:`~compare.engine.cases`: the data, ``GridReference | PixelIntegral | PathReference |
+  CyclesReference`` and ``MethodCase | PathCase | ImageCase | AgreementCase``, and
+  :class:`~compare.engine.cases.CaseResult`;
 - :mod:`~compare.engine.plans`: the report's, a sweep's and the check's cases (the only place
   that builds cases);
 - :mod:`~compare.engine.run`: renderers, references and :func:`~compare.engine.run.run_cases`;

@@ -11,7 +11,9 @@ Pipeline
 --------
 1. Every distinct reference is rendered once (Mitsuba through the ground-truth cache,
    :mod:`compare.truth.cache`: the deterministic integrator on a grid, its jittered renders for
-   a pixel integral, or the path tracer's seeds), in parallel on a parallel executor. A reference
+   a pixel integral, or the path tracer's seeds; Cycles' seeds for a
+   :class:`~compare.engine.cases.CyclesReference`, and an agreement case's other truth), in
+   parallel on a parallel executor. A reference
    whose maximum exceeds 1 gets its HDR-FLIP exposure range here, from itself alone
    (``info["hdr_flip_exposures"]``, :func:`compare.scoring.metrics.hdr_flip_exposures`): every case
    scored against it uses that range, so no test image moves its own.

@@ -5,5 +5,7 @@
   tracer) and their settings;
 - :mod:`~compare.truth.cache`: renders cached by content (scene digest, settings, versions);
 - :mod:`~compare.truth.export`: the translation written as a Mitsuba XML file;
-- :mod:`~compare.truth.variants`: which Mitsuba variant renders.
+- :mod:`~compare.truth.variants`: which Mitsuba variant renders;
+- :mod:`~compare.truth.cycles`: the second truth, Blender's Cycles on the scene's glTF export, in a
+  process of its own (:mod:`~compare.truth.cycles_job` runs inside Blender).
 """
