@@ -252,4 +252,4 @@ def test11_the_report_carries_the_agreement_line(tmp_path):
     # and the order holds (per_pixel_eye 5 dB ahead)
     assert all(abs(a - b) < 0.2 for a, b in scores.values()), scores
     assert scores["per_pixel_eye"][1] > scores["constant_eye"][1] + 3.0, scores
-    assert entry["cycles_ranking"]["changed"] == [] and entry["cycles_ranking"]["cycles"][0] == "per_pixel_eye"
+    assert entry["cycles_ranking"]["flips"] == [] and entry["cycles_ranking"]["cycles"][0] == "per_pixel_eye"

@@ -477,3 +477,20 @@ def test18_linear_images_keep_the_pictures_and_the_highlights():
     assert tail.tolist() == [0.0, 0.0, 65280.0, 65280.0, 65280.0, 2.0, 8.0]
     with pytest.raises(ValueError, match=r"\[H, W, 3\]"):
         pages.encode_linear(np.zeros((4, 4), np.float32))
+
+
+def test19_cycles_ranking_counts_only_flips_beyond_the_margin():
+    """Two methods that swap places by 5 dB against the other truth are a flip; two that swap by 0.1 dB
+    (images at a floor, tied) are not; a method without a score against Cycles is left out. Fails when
+    every reordering counts (the ties at a floor would read as a changed ranking) or none does."""
+    from compare.report import write
+    entries = [{"label": "a", "psnr_masked": 30.0, "cycles": {"psnr_masked": 25.0}},
+               {"label": "b", "psnr_masked": 28.0, "cycles": {"psnr_masked": 30.0}},
+               {"label": "c", "psnr_masked": 40.0, "cycles": {"psnr_masked": 39.9}},
+               {"label": "d", "psnr_masked": 39.95, "cycles": {"psnr_masked": 40.0}},
+               {"label": "e", "psnr_masked": 20.0, "cycles": None}]
+    ranking = write._cycles_ranking(entries)
+    assert ranking["flips"] == [{"ahead": "a", "behind": "b", "mitsuba_db": 2.0, "cycles_db": 5.0}]
+    assert ranking["mitsuba"] == ["c", "d", "a", "b"] and ranking["cycles"] == ["d", "c", "b", "a"]
+    assert "a ahead of b" in write._ranking_text(ranking)
+    assert write._cycles_ranking([entries[-1]]) is None

@@ -174,19 +174,31 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     return entry
 
 
+RANK_MARGIN_DB = 1.0   # a method ahead of another by less than this (masked PSNR) is tied with it, not ranked
+
+
 def _cycles_ranking(entries: Sequence[dict]) -> dict[str, Any] | None:
     """The methods ranked by masked PSNR against Mitsuba and against Cycles (``report --against-cycles``):
-    both orders (labels, best first) and ``changed``, the labels whose rank differs, each with its rank
-    in both. None without scores against Cycles."""
+    both orders (labels, best first) and ``flips``: each pair of methods ahead of one another by more than
+    :data:`RANK_MARGIN_DB` against one truth and behind by more than that against the other (``ahead``,
+    ``behind`` and both margins); a reordering within the margin is a tie against one of them (images at
+    a reference's floor, whose order is its noise). None without scores against Cycles."""
     scored = [e for e in entries if e.get(CYCLES) and e.get("psnr_masked") is not None
               and math.isfinite(e["psnr_masked"]) and math.isfinite(e[CYCLES].get("psnr_masked", math.nan))]
     if not scored:
         return None
     mitsuba = [e["label"] for e in sorted(scored, key=lambda e: -e["psnr_masked"])]
     blender = [e["label"] for e in sorted(scored, key=lambda e: -e[CYCLES]["psnr_masked"])]
-    changed = [{"label": label, "mitsuba": mitsuba.index(label) + 1, "cycles": blender.index(label) + 1}
-               for label in mitsuba if mitsuba.index(label) != blender.index(label)]
-    return {"mitsuba": mitsuba, "cycles": blender, "changed": changed}
+    flips = []
+    for i, a in enumerate(scored):
+        for b in scored[i + 1:]:
+            by_mitsuba = a["psnr_masked"] - b["psnr_masked"]
+            by_cycles = a[CYCLES]["psnr_masked"] - b[CYCLES]["psnr_masked"]
+            if abs(by_mitsuba) > RANK_MARGIN_DB and abs(by_cycles) > RANK_MARGIN_DB and by_mitsuba * by_cycles < 0:
+                ahead, behind = (a, b) if by_mitsuba > 0 else (b, a)
+                flips.append({"ahead": ahead["label"], "behind": behind["label"], "mitsuba_db": abs(by_mitsuba),
+                              "cycles_db": abs(by_cycles)})
+    return {"mitsuba": mitsuba, "cycles": blender, "flips": flips, "margin_db": RANK_MARGIN_DB}
 
 
 def _ships_linear(entry: dict) -> bool:
@@ -456,11 +468,13 @@ def _agreement_text(line: dict) -> str:
 
 
 def _ranking_text(ranking: dict) -> str:
-    """Which methods rank otherwise against Cycles than against Mitsuba, as one sentence."""
-    if not ranking["changed"]:
-        return f"the methods rank the same against both truths ({len(ranking['mitsuba'])} images)."
-    moves = ", ".join(f"{c['label']} {c['mitsuba']} -> {c['cycles']}" for c in ranking["changed"])
-    return f"ranks change (by masked PSNR, Mitsuba -> Cycles): {moves}."
+    """Whether the methods' ranking holds against Cycles, as one sentence."""
+    if not ranking["flips"]:
+        return (f"no two methods change places by more than {ranking['margin_db']:g} dB masked PSNR "
+                f"({len(ranking['mitsuba'])} images; closer than that they are tied).")
+    pairs = "; ".join(f"{f['ahead']} ahead of {f['behind']} by {f['mitsuba_db']:.1f} dB against Mitsuba, behind by "
+                      f"{f['cycles_db']:.1f} dB against Cycles" for f in ranking["flips"])
+    return f"the ranking changes: {pairs}."
 
 
 def _csv_number(value) -> str:
