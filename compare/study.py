@@ -232,7 +232,8 @@ def _agreements(scenes, settings, parts, **run) -> dict[str, dict]:
             continue
         out[scene.name] = agreement.scene_agreement([r for r in results if r.case.tag[1] == scene.name],
                                                     restrictions.get(scene.name, ()),
-                                                    hdr=float(environment_cubemap(scene).faces.max()) > 1.0)
+                                                    hdr=float(environment_cubemap(scene).faces.max()) > 1.0,
+                                                    open_glass=cycles.open_glass(scene))
     return out
 
 

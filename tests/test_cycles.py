@@ -223,6 +223,10 @@ def test10_a_translation_difference_is_flagged_with_its_cause(scenes_dir, tmp_pa
     assert line["flagged"] and by_name["background"]["agrees"] is True, line
     first = next(r for r in plans.restrictions(right) if by_name[r.name]["agrees"] is False)
     assert first.name in ("max_depth 2", "max_depth 3") and line["cause"] == first.cause, line["cause"]
+    # the same results with the glass declared an open sheet: the cause names the declared difference first
+    declared = agreement.scene_agreement(results, plans.restrictions(right), open_glass=["sphere"])
+    assert declared["cause"].startswith("declared: the glass 'sphere' is an open sheet") and \
+        declared["declared"] == ["sphere"]
 
 
 @pytest.mark.slow
@@ -253,3 +257,30 @@ def test11_the_report_carries_the_agreement_line(tmp_path):
     assert all(abs(a - b) < 0.2 for a, b in scores.values()), scores
     assert scores["per_pixel_eye"][1] > scores["constant_eye"][1] + 3.0, scores
     assert entry["cycles_ranking"]["flips"] == [] and entry["cycles_ranking"]["cycles"][0] == "per_pixel_eye"
+
+
+@pytest.mark.slow
+def test12_an_open_glass_sheet_differs_by_eta_squared(scenes_dir, tmp_path):
+    """The back half of glass_sphere's sphere alone (an open shell: the camera ray crosses it once into
+    "glass" and never out): Mitsuba's dielectric scales the radiance it carries across by eta^2 and Cycles'
+    Glass BSDF does not, so where light came through the sheet Mitsuba is 1.5^2 = 2.25 times brighter (the
+    upper quartile of the masked ratio, within 0.1), while the closed sphere agrees (test09). ``open_glass``
+    names the shell and not the closed sphere. Fails when either renderer's transmission changes its
+    radiance scaling, or the detection of an open mesh breaks."""
+    from envmap_core import mesh as meshes
+    sphere = meshes.sphere(48)
+    keep = sphere.triangles[sphere.positions[sphere.triangles].mean(1)[:, 2] < 0.0]
+    path = tmp_path / "shell.obj"
+    lines = [f"v {p[0]:.9g} {p[1]:.9g} {p[2]:.9g}" for p in sphere.positions]
+    lines += [f"vn {n[0]:.9g} {n[1]:.9g} {n[2]:.9g}" for n in sphere.normals]
+    lines += ["f " + " ".join(f"{i + 1}//{i + 1}" for i in t) for t in keep]
+    path.write_text("\n".join(lines) + "\n")
+    closed = _scene(scenes_dir, "glass_sphere", 48)
+    shell = dataclasses.replace(closed, objects=(dataclasses.replace(closed.objects[0], shape="mesh", path=str(path),
+                                                                     tessellation=None),))
+    assert cycles.open_glass(shell) == ["sphere"] and cycles.open_glass(closed) == []
+    mask = _mask(shell)
+    mitsuba = np.mean(_mitsuba(shell), 0)
+    blender = np.mean(_cycles(shell, 128), 0)
+    ratio = mitsuba[mask].sum(-1) / np.maximum(blender[mask].sum(-1), 1e-6)
+    assert abs(np.quantile(ratio, 0.9) - 2.25) < 0.1 and abs(np.median(ratio) - 1.0) < 0.1, np.quantile(ratio, [0.5, 0.9])

@@ -20,7 +20,7 @@ from typing import Any, Sequence
 from compare.engine import CaseResult
 from compare.scoring import metrics
 
-__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "HDR_CAVEAT", "flagged_scenes"]
+__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "HDR_CAVEAT", "OPEN_GLASS", "flagged_scenes"]
 
 UNEXPLAINED = ("the light between objects or after more scatterings than the restricted comparisons reached: "
                "every one of them agrees")
@@ -55,18 +55,23 @@ def comparison(result: CaseResult) -> dict[str, Any]:
                                                            "max_depth")}}
 
 
+OPEN_GLASS = ("declared: the glass {names} is an open sheet, where Mitsuba's dielectric scales the radiance a ray "
+              "carries across it by eta^2 and Cycles' Glass BSDF does not (through a closed object the factors "
+              "cancel)")
 HDR_CAVEAT = ("; or the references' own noise, which two seeds' spread understates where the light arrives "
               "through rare paths (an environment brighter than 1: a sun): more samples on either side tell")
 
 
 def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] = (), *,
-                    hdr: bool = False) -> dict[str, Any]:
+                    hdr: bool = False, open_glass: Sequence[str] = ()) -> dict[str, Any]:
     """A scene's agreement line from its agreement results (the scene's own, tag ``(..., None)``, and
     its restricted ones, tagged with the restriction's name) and the restrictions run
     (:class:`compare.engine.plans.Restriction`, in the order a cause is sought): the scene's
     :func:`comparison`, ``flagged``, ``cause`` (None unless flagged; with ``hdr``, an environment
-    brighter than 1, it also names the references' noise, :data:`HDR_CAVEAT`) and ``restrictions``
-    (each one's comparison)."""
+    brighter than 1, it also names the references' noise, :data:`HDR_CAVEAT`; with ``open_glass``, the
+    glass objects that are open sheets, it names the two truths' declared difference there,
+    :data:`OPEN_GLASS`) and ``restrictions`` (each one's comparison); ``declared``: the open glass objects
+    (the difference is by design, see :func:`compare.truth.cycles.open_glass`)."""
     main = next((r for r in results if r.case.tag[2] is None), None)
     if main is None:
         return {"measured": None, "flagged": False, "cause": None, "restrictions": []}
@@ -82,7 +87,10 @@ def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] =
                      else "not found: the restricted comparisons did not run or could not be judged")
         if hdr:
             cause += HDR_CAVEAT
-    return {"measured": measured, "flagged": flagged, "cause": cause, "restrictions": ordered}
+        if open_glass:
+            cause = OPEN_GLASS.format(names=", ".join(map(repr, open_glass))) + "; the restricted comparisons: " + cause
+    return {"measured": measured, "flagged": flagged, "cause": cause, "restrictions": ordered,
+            "declared": list(open_glass)}
 
 
 def flagged_scenes(results: Sequence[CaseResult]) -> list[str]:

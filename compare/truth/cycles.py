@@ -23,6 +23,8 @@ Mitsuba's BSDFs, is :mod:`compare.truth.cycles_job`'s docstring.
   B = 1 (the floor lit by the sphere's highlight, a path Mitsuba leaves out); tests/test_cycles.py
   renders both sides of the boundary. ``max_depth = 1`` has no Cycles counterpart where anything
   scatters (:func:`unsupported`); where nothing does, B = 0 follows the same paths.
+- :func:`open_glass`: the glass objects through which the two truths differ by design (an open sheet:
+  Mitsuba scales transmitted radiance by eta^2, Cycles does not);
 - :func:`unsupported`: what this truth cannot render, as one line (a scene glTF cannot express, a
   scene with directional lights, which the export does not carry).
 
@@ -50,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from envmap_core.environment import box_walls, environment_cubemap, environment_equirect
+from envmap_core.geometry import object_meshes
 from envmap_core.image_io import ImageError, read_image, write_image
 from envmap_core.scene import Glass, Mirror, Scene, Texture, resolve_path, scene_digest
 
@@ -59,7 +62,7 @@ from compare.truth import cache, groundtruth
 from compare.truth.translate import FAR_BOX_SCALE, lat_long_source, scene_extent
 
 __all__ = ["EXTRA", "JOB_SCRIPT", "FORMAT", "DEFAULT_TIMEOUT_S", "CyclesUnavailable", "CyclesError", "available",
-           "blender_version", "blender_bounces", "unsupported", "write_job", "run_job", "render", "render_cached",
+           "blender_version", "blender_bounces", "unsupported", "open_glass", "write_job", "run_job", "render", "render_cached",
            "cache_key"]
 
 EXTRA = "cycles"                                    # pip install .[cycles]
@@ -117,6 +120,31 @@ def unsupported(scene: Scene) -> str | None:
         return (f"{scene.path.name}: groundtruth.max_depth: 1 (emitters seen directly) has no Cycles bounce limit "
                 f"(0 bounces still reflect once)")
     return None
+
+
+def open_glass(scene: Scene) -> list[str]:
+    """The names of the scene's glass objects whose mesh is open: an edge with one face only, once vertices
+    at the same position (rounded to 1e-6) are welded (Newell's teapot, a shell, a single pane).
+
+    Through such a sheet the two truths differ by design. Mitsuba's ``dielectric`` scales the radiance a
+    ray carries across the interface by eta^2 (the solid angle's compression), and Cycles' Glass BSDF does
+    not. Through a closed object every entry has its exit and the factors cancel; through an open sheet a
+    path may cross it into the glass and never back out. Measured: the back half of glass_sphere's sphere
+    alone, at 64 px, is 2.21-2.24 times brighter in Mitsuba on its upper quartile of pixels (1.5^2 = 2.25),
+    and the closed sphere agrees at 47.9 dB.
+    """
+    names = []
+    for obj, mesh in zip(scene.objects, object_meshes(scene)):
+        if not isinstance(obj.material, Glass) or not len(mesh.triangles):
+            continue
+        _, weld = np.unique(np.round(mesh.positions / 1.0e-6).astype(np.int64), axis=0, return_inverse=True)
+        corners = weld.reshape(-1)[mesh.triangles]
+        edges = np.sort(np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]]), axis=1)
+        edges = edges[edges[:, 0] != edges[:, 1]]
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        if (counts == 1).any():
+            names.append(obj.name)
+    return names
 
 
 def _surface(scene: Scene, index: int) -> dict:

@@ -20,7 +20,10 @@ is one failed render). The job (written by :func:`compare.truth.cycles.job`) nam
       give the same albedo up to r = 0.25 and differ at grazing angles above (r = 0.8 at cos 0.2:
       11 % brighter in Cycles, a numpy integration of both): rough_spheres' r = 0.8 sphere alone is
       4 dB below the floors, the others agree;
-    - ``{"type": "glass", "ior": n}``: a ``Glass BSDF``, white, roughness 0, ``ior`` n, two-sided;
+    - ``{"type": "glass", "ior": n}``: a ``Glass BSDF``, white, roughness 0, ``ior`` n, two-sided. It
+      does not scale the radiance a ray carries across by eta^2, as Mitsuba's ``dielectric`` does:
+      through a closed object the factors cancel, through an open sheet they do not
+      (:func:`compare.truth.cycles.open_glass`);
     - ``{"type": "texture", "image": path}``: an ``Emission`` of the linear float image (or, without
       ``image``, the importer's base-colour image), bilinear, extended at the edges, strength 1, and no
       reflection. Linear texels, because Cycles filters an 8-bit sRGB image before decoding it.
