@@ -326,8 +326,10 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
     _write_text(out_dir / "summary.md", _summary_markdown(document))
     _write_text(out_dir / "index.html", _html(document))
     false_claims = tuple(f"{c['claim']}: {c['measured']}" for c in document["checks"] if c["holds"] is False)
+    # a difference the scene's translation declares (an open glass sheet) is shown, but fails no --strict run
     flagged = tuple(f"{r['name']}: Mitsuba and Cycles disagree ({_agreement_text(r['agreement'])}); likely cause: "
-                    f"{r['agreement']['cause']}" for r in scene_entries if (r.get("agreement") or {}).get("flagged"))
+                    f"{r['agreement']['cause']}" for r in scene_entries
+                    if (r.get("agreement") or {}).get("flagged") and not r["agreement"].get("declared"))
     return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims, profile, flagged)
 
 
@@ -340,14 +342,15 @@ class ReportOutcome:
     failed: tuple[str, ...] = ()
     false_claims: tuple[str, ...] = ()
     profile: Profile | None = None
-    flagged: tuple[str, ...] = ()          # scenes whose two truths disagree, one line each (with the cause)
+    flagged: tuple[str, ...] = ()          # scenes whose two truths disagree undeclared, one line each (with the cause)
 
     @property
     def exit_code(self) -> int:
         return 1 if self.failed else 0
 
     def strict_exit_code(self) -> int:
-        """``report --strict``: 1 also when a claim is false or a scene's two truths disagree."""
+        """``report --strict``: 1 also when a claim is false or a scene's two truths disagree (beyond what its
+        translation declares: :func:`compare.truth.cycles.open_glass`)."""
         return 1 if self.failed or self.false_claims or self.flagged else 0
 
 
