@@ -24,7 +24,6 @@ import time
 from dataclasses import dataclass
 from typing import Sequence
 
-from envmap_core.environment import environment_cubemap
 from envmap_core.scene import Scene
 
 from compare import engine, report
@@ -232,7 +231,7 @@ def _agreements(scenes, settings, parts, **run) -> dict[str, dict]:
             continue
         out[scene.name] = agreement.scene_agreement([r for r in results if r.case.tag[1] == scene.name],
                                                     restrictions.get(scene.name, ()),
-                                                    hdr=float(environment_cubemap(scene).faces.max()) > 1.0,
+                                                    hdr=plans.hdr_environment(scene),
                                                     open_glass=cycles.open_glass(scene))
     return out
 

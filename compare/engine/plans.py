@@ -23,10 +23,12 @@ from compare.engine import timing
 from compare.engine.cases import AgreementCase, Case, CyclesReference, GridReference, ImageCase, MethodCase, PathCase
 from compare.engine.selection import (FULL, QUICK, ReportSettings, pixel_reference, reference, scene_has_glass,
                                       method_variants, variant_slug)
+from compare.scoring import metrics
 from compare.truth import cycles
 from compare.truth.groundtruth import default_max_depth
 
-__all__ = ["TWO_TRANSMISSIONS", "AGREEMENT", "CYCLES", "report_cases", "agreement_case", "cycles_reference", "Restriction", "restrictions", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
+__all__ = ["TWO_TRANSMISSIONS", "AGREEMENT", "CYCLES", "report_cases", "agreement_case", "cycles_reference",
+           "hdr_environment", "Restriction", "restrictions", "method_cases", "image_case", "PlannedPoint", "sweep_cases", "CheckView",
            "check_cases"]
 
 TWO_TRANSMISSIONS = "two_transmissions"     # the second truth of glass scenes (compare.truth.groundtruth.PATHS)
@@ -81,13 +83,17 @@ def report_cases(scenes: Sequence[Scene], settings: ReportSettings) -> list[Case
     return cases
 
 
+def hdr_environment(scene: Scene) -> bool:
+    """True when the scene's environment holds values above 1 (a sun): light that arrives through rare
+    paths, whose error two seeds' spread understates."""
+    return metrics.is_hdr(environment_cubemap(scene).faces)
+
+
 def cycles_reference(scene: Scene, settings: ReportSettings) -> CyclesReference:
     """The scene's Cycles truth at ``settings``: ``settings.cycles_spp`` per seed of ``settings.cycles_seeds``
     (``settings.cycles_hdr_spp`` where the environment is brighter than 1: a sun), its object mask on the
     methods' grid."""
-    spp = settings.cycles_spp
-    if settings.cycles_hdr_spp and float(environment_cubemap(scene).faces.max()) > 1.0:
-        spp = settings.cycles_hdr_spp
+    spp = settings.cycles_hdr_spp if settings.cycles_hdr_spp and hdr_environment(scene) else settings.cycles_spp
     return CyclesReference(scene, spp, settings.cycles_seeds, mask_ss=settings.ss)
 
 

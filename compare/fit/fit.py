@@ -117,7 +117,7 @@ from compare.scoring import display as display_transform
 __all__ = ["one_thread", "LOSS", "DISPLAY_FLOOR", "display_weights", "DIGITS", "SIGNIFICANT", "FRESNEL", "STEPS", "RATE",
            "THICKNESS_RATE", "KNOT_RATE", "OFFSET_RATE", "OFFSET_STEP", "AUTOMATIC", "CENTRAL_DIFFERENCES", "ProxyInputs",
            "ThicknessInputs", "OffsetInputs", "KnotInputs", "FITTABLE", "fittable", "fit_case", "FitPoint", "FitResult", "fit_method",
-           "fit_document", "format_fit", "write_fit"]
+           "fit_document", "format_fit", "out_folder", "write_fit"]
 
 LOSS = ("masked MSE of linear RGB (the reference's object mask) over the values the display shows (a value the "
         "display transform clips at the truth weighs 1e-3)")
@@ -619,15 +619,21 @@ def fit_document(result: FitResult) -> dict[str, Any]:
         "losses": list(result.losses), "reference": result.reference, "seconds": result.seconds})
 
 
-def write_fit(result: FitResult, out_dir: str | os.PathLike) -> Path:
-    """Write the fit's page (:func:`compare.fit.page.write_fit_page`: its images, then ``index.html``; where
-    the result holds its images) and :func:`fit_document` to ``out_dir/fit.json``, last, every file
-    atomically (the folder made); the JSON's path back."""
+def out_folder(out_dir: str | os.PathLike) -> Path:
+    """``--out DIR`` made if missing (InputError, one line, where it cannot be)."""
     folder = Path(out_dir)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
+    return folder
+
+
+def write_fit(result: FitResult, out_dir: str | os.PathLike) -> Path:
+    """Write the fit's page (:func:`compare.fit.page.write_fit_page`: its images, then ``index.html``; where
+    the result holds its images) and :func:`fit_document` to ``out_dir/fit.json``, last, every file
+    atomically (the folder made); the JSON's path back."""
+    folder = out_folder(out_dir)
     document = fit_document(result)
     if result.truth is not None:
         points = {name: point for name, point in (("before", result.before), ("after", result.after),

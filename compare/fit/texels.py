@@ -110,7 +110,7 @@ from compare.engine.run import render_reference, run_cases
 from compare.engine.selection import ReportSettings, resized
 from compare.errors import InputError
 from compare.fit import page
-from compare.fit.fit import FRESNEL, LOSS, display_weights, fit_case, one_thread
+from compare.fit.fit import FRESNEL, LOSS, display_weights, fit_case, one_thread, out_folder
 
 __all__ = ["TEXEL_METHODS", "HELD_OUT_DEG", "MIN_HELD_OUT_COVERAGE", "SMOOTHNESS", "TEXEL_STEPS", "SOLVER",
            "held_out_view", "texel_pairs", "padding_taps",
@@ -487,11 +487,7 @@ def write_texels(result: TexelCeiling, out_dir: str | os.PathLike) -> Path:
     float) to ``out_dir/texels.exr``, the fit's page (:func:`compare.fit.page.write_texels_page`, where the
     result holds its images) and :func:`texel_document` to ``out_dir/texels.json``, last, every file
     atomically (the folder made); the JSON's path back."""
-    folder = Path(out_dir)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise InputError(f"fit: --out {out_dir}: cannot make the folder ({error.strerror})") from None
+    folder = out_folder(out_dir)
     write_image(folder / "texels.exr", CubeMap(result.faces).to_cross())
     document = texel_document(result)
     if result.views:

@@ -115,6 +115,24 @@ def _new_material(name: str):
     return material, tree, output
 
 
+def _load_linear(path: str):
+    """A float image (EXR) as linear Rec. 709."""
+    image = bpy.data.images.load(path)
+    image.colorspace_settings.name = "Linear Rec.709"
+    return image
+
+
+def _emission(tree, image):
+    """An emission of ``image`` over the mesh's uv (bilinear, extended), strength 1, one-sided."""
+    texture = _image_texture(tree, image)
+    uv = tree.nodes.new("ShaderNodeUVMap")
+    tree.links.new(uv.outputs["UV"], texture.inputs["Vector"])
+    emission = tree.nodes.new("ShaderNodeEmission")
+    emission.inputs["Strength"].default_value = 1.0
+    tree.links.new(texture.outputs["Color"], emission.inputs["Color"])
+    return _one_sided(tree, emission.outputs["Emission"])
+
+
 def _image_texture(tree, image):
     node = tree.nodes.new("ShaderNodeTexImage")
     node.image = image
@@ -148,16 +166,7 @@ def _replace_materials(objects: dict) -> None:
             glass.inputs["IOR"].default_value = float(spec["ior"])
             surface = glass.outputs["BSDF"]
         elif spec["type"] == "texture":
-            image = _base_colour_image(old) if "image" not in spec else bpy.data.images.load(spec["image"])
-            if "image" in spec:
-                image.colorspace_settings.name = "Linear Rec.709"
-            texture = _image_texture(tree, image)
-            uv = tree.nodes.new("ShaderNodeUVMap")
-            tree.links.new(uv.outputs["UV"], texture.inputs["Vector"])
-            emission = tree.nodes.new("ShaderNodeEmission")
-            emission.inputs["Strength"].default_value = 1.0
-            tree.links.new(texture.outputs["Color"], emission.inputs["Color"])
-            surface = _one_sided(tree, emission.outputs["Emission"])
+            surface = _emission(tree, _load_linear(spec["image"]) if "image" in spec else _base_colour_image(old))
         else:
             raise ValueError(f"unknown surface {spec['type']!r}")
         tree.links.new(surface, output.inputs["Surface"])
@@ -186,15 +195,7 @@ def _wall(wall: dict) -> None:
     bpy.context.scene.collection.objects.link(obj)
     material, tree, output = _new_material(f"truth:wall{index}")
     material.cycles.emission_sampling = "FRONT"
-    image = bpy.data.images.load(wall["image"])
-    image.colorspace_settings.name = "Linear Rec.709"
-    texture = _image_texture(tree, image)
-    uv = tree.nodes.new("ShaderNodeUVMap")
-    tree.links.new(uv.outputs["UV"], texture.inputs["Vector"])
-    emission = tree.nodes.new("ShaderNodeEmission")
-    emission.inputs["Strength"].default_value = 1.0
-    tree.links.new(texture.outputs["Color"], emission.inputs["Color"])
-    tree.links.new(_one_sided(tree, emission.outputs["Emission"]), output.inputs["Surface"])
+    tree.links.new(_emission(tree, _load_linear(wall["image"])), output.inputs["Surface"])
     mesh.materials.append(material)
 
 
@@ -226,8 +227,7 @@ def _world(scene, spec: dict) -> None:
         background.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
         world.cycles.sampling_method = "NONE"
         return
-    image = bpy.data.images.load(spec["image"])
-    image.colorspace_settings.name = "Linear Rec.709"
+    image = _load_linear(spec["image"])
     width, height = image.size
     coordinates = tree.nodes.new("ShaderNodeTexCoord")
     direction = tree.nodes.new("ShaderNodeVectorMath")
