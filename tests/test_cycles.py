@@ -284,3 +284,195 @@ def test12_an_open_glass_sheet_differs_by_eta_squared(scenes_dir, tmp_path):
     blender = np.mean(_cycles(shell, 128), 0)
     ratio = mitsuba[mask].sum(-1) / np.maximum(blender[mask].sum(-1), 1e-6)
     assert abs(np.quantile(ratio, 0.9) - 2.25) < 0.1 and abs(np.median(ratio) - 1.0) < 0.1, np.quantile(ratio, [0.5, 0.9])
+
+
+_NORMALS_PROBE = """
+import json, sys
+import bpy
+import numpy as np
+from compare.truth import cycles_job
+job = json.load(open(sys.argv[1]))
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=job["gltf"])
+imported = {}
+for obj in bpy.data.objects:
+    if obj.type == "MESH":
+        values = np.empty(3 * len(obj.data.loops))
+        obj.data.corner_normals.foreach_get("vector", values)
+        imported[obj.name] = values.reshape(-1, 3)
+cycles_job._exact_normals(job["gltf"])
+out = {}
+for name, custom in imported.items():
+    mesh = bpy.data.objects[name].data
+    exact = np.empty(3 * len(mesh.loops))
+    mesh.attributes["EXACT_NORMAL"].data.foreach_get("vector", exact)
+    corners = np.empty(len(mesh.loops), np.int64)
+    mesh.loops.foreach_get("vertex_index", corners)
+    positions = np.empty(3 * len(mesh.vertices))
+    mesh.vertices.foreach_get("co", positions)
+    out[name] = {"exact": exact.reshape(-1, 3).tolist(), "custom": custom.tolist(),
+                 "positions": positions.reshape(-1, 3)[corners].tolist()}
+print("PROBE" + json.dumps(out))
+sys.stdout.flush()
+import os
+os._exit(0)
+"""
+
+
+def _angles_deg(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def test13_cycles_shades_with_the_exact_normals_of_the_export(scenes_dir, tmp_path):
+    """Inside Blender, after its glTF importer: sphere_distant's sphere (centred at the origin) gets, per
+    corner, the normal the job's ``EXACT_NORMAL`` attribute holds, which is the sphere's own normal (its
+    position, normalised: an analytic value that shares no code with the export or the job) to float32
+    precision, while the importer's custom normals are quantized (off by more than 0.005 deg somewhere).
+    Fails when the attribute maps Blender's corners to the wrong export vertices, or glTF's axes are
+    converted the wrong way (the positions then match no vertex and the job stops)."""
+    scene = _scene(scenes_dir, "sphere_distant", 16)
+    job = cycles.write_job(scene, tmp_path, spp=1, seed=0)
+    done = subprocess.run([sys.executable, "-c", _NORMALS_PROBE, str(job)], capture_output=True, text=True,
+                          timeout=300)
+    line = next((x for x in done.stdout.splitlines() if x.startswith("PROBE")), None)
+    assert line is not None, done.stderr[-2000:]
+    sphere = json.loads(line[len("PROBE"):])["sphere"]
+    centre = np.mean(sphere["positions"], 0)
+    assert np.abs(centre).max() < 1e-3, centre
+    analytic = np.asarray(sphere["positions"]) - centre
+    exact, custom = _angles_deg(sphere["exact"], analytic), _angles_deg(sphere["custom"], analytic)
+    assert exact.max() < 1e-4, exact.max()
+    assert custom.max() > 5e-3, custom.max()
+
+
+@pytest.mark.slow
+def test14_the_mirror_ball_agrees_within_both_floors(scenes_dir):
+    """sphere_distant's mirror ball at 128 px, masked, with the floors the report judges by (the pixel
+    integral at 32 x 32 jittered, two seeds; Cycles at 256 spp, two seeds): the two truths agree
+    (:func:`metrics.truths_agree`). Their error lies on the silhouette, where a smooth-shaded mesh's mirror
+    direction can dip below its triangle: Mitsuba shades with the normal as given (the ray goes on, into
+    the sphere's unlit inside), Cycles' default "bump map correction" bends the normal toward the face's
+    until it reflects above; the job turns that off. Fails with the correction on (71.2 dB against floors
+    that meet at 79.6: 5 dB below their margin; off: 76.0 against 76.4), or with normals that move the
+    sphere's reflection (a wrong interpolation)."""
+    scene = _scene(scenes_dir, "sphere_distant", 128)
+    mask = _mask(scene)
+    psnr, floor = _agreement(scene, _mitsuba(scene, ss=32), _cycles(scene, 256), mask)
+    assert metrics.truths_agree(psnr, [floor]), (psnr, floor)
+
+
+def test15_a_textured_object_agrees(scenes_dir):
+    """room_furniture's textured pillar alone in its room, at 64 px, masked: Cycles (the texture given as
+    linear float texels, 512 spp) agrees with the pixel integral (16 x 16) within both floors: 58.0 dB
+    against floors that meet at 58.2. Fails when the 8-bit sRGB image reaches Cycles as it is: Cycles
+    filters the bytes and decodes after (Mitsuba and a GPU decode first), about 1.5 % darker on the
+    pillar's texels: 47.4 dB, 8 dB below the margin."""
+    scene = _scene(scenes_dir, "room_furniture", 64)
+    pillar = next(o for o in scene.objects if o.name == "pillar")
+    scene = dataclasses.replace(scene, objects=(pillar,))
+    mask = _mask(scene)
+    psnr, floor = _agreement(scene, _mitsuba(scene, ss=16), _cycles(scene, 512), mask)
+    assert metrics.truths_agree(psnr, [floor]), (psnr, floor)
+
+
+def _fake_agreement(name, restriction, psnr):
+    """An agreement case's result as scene_agreement reads it: both floors 60 dB (together 57), the given
+    masked PSNR (so it agrees at 55 and disagrees at 40)."""
+    from types import SimpleNamespace
+    from compare.engine import plans
+    case = SimpleNamespace(id=f"{name}/{restriction}", tag=(plans.AGREEMENT, name, restriction))
+    return SimpleNamespace(case=case, ok=True, error=None, mask=np.ones((2, 2), bool),
+                           reference={"noise_floor_psnr": 60.0, "spp": 8, "seeds": [0, 1]},
+                           truth={"noise_floor_psnr": 60.0}, scores={"psnr_masked": psnr, "psnr": psnr})
+
+
+def test16_a_rough_mirror_is_declared_only_where_the_restrictions_find_it(scenes_dir):
+    """sun_glossy's restrictions (background, the sphere alone, the floor alone, ...) with made-up scores:
+    the floor (a rough mirror) alone disagreeing declares the GGX shadowing difference; the sphere (also
+    rough) alone disagreeing declares the sphere; the background disagreeing declares nothing, though the
+    scene's mirrors are rough; every restriction agreeing declares nothing; a flagged one-object rough scene
+    whose background agrees declares its object, and one whose background disagrees does not. Fails when a rough scene's every flag is excused (a real
+    translation bug in a rough scene would then pass --strict), or none is."""
+    from compare.engine import plans
+    from compare.report import agreement
+    scene = load_scene(scenes_dir / "sun_glossy.toml")
+    rough, names = cycles.rough_mirrors(scene), [o.name for o in scene.objects]
+    assert rough == ["sphere", "floor"]
+    restrictions = plans.restrictions(scene)
+
+    def line(disagreeing, objects=names, rs=restrictions):
+        results = [_fake_agreement(scene.name, None, 40.0)]
+        results += [_fake_agreement(scene.name, r.name, 40.0 if r.name == disagreeing else 55.0) for r in rs]
+        return agreement.scene_agreement(results, rs, rough_mirrors=rough, objects=objects)
+
+    floor = line("object floor")
+    assert floor["flagged"] and floor["declared"] == ["floor"] and floor["cause"].startswith(
+        "declared: the rough mirror 'floor'"), floor["cause"]
+    assert line("object sphere")["declared"] == ["sphere"]
+    background = line("background")
+    assert background["flagged"] and background["declared"] == [] and background["cause"].startswith(
+        "the environment or the camera")
+    assert line(None)["declared"] == [] and line(None)["cause"] == agreement.UNEXPLAINED
+    alone = dataclasses.replace(scene, objects=scene.objects[1:])
+    single = plans.restrictions(alone)
+    assert [r.name for r in single] == ["background"]          # max_depth 2: no depth ladder below it
+    assert line(None, objects=["floor"], rs=single)["declared"] == ["floor"]
+    assert line("background", objects=["floor"], rs=single)["declared"] == []
+
+
+def _ggx_albedo_ratio(alpha, cos_o, rng, n=2_000_000):
+    """Independent numpy integration (no code shared with either renderer): the directional albedo of a
+    white GGX mirror (F = 1) at view cosine ``cos_o``, under Smith's height-correlated shadowing over the
+    separable one. Half vectors drawn from D(h) cos(h); the estimator of the albedo is
+    G (wo . h) / (cos_o cos_h)."""
+    xi1, xi2 = rng.random(n), rng.random(n)
+    tan2 = alpha ** 2 * xi1 / (1.0 - xi1)
+    cos_h = 1.0 / np.sqrt(1.0 + tan2)
+    sin_h, phi = np.sqrt(1.0 - cos_h ** 2), 2.0 * np.pi * xi2
+    h = np.stack([sin_h * np.cos(phi), sin_h * np.sin(phi), cos_h], -1)
+    wo = np.array([math.sqrt(1.0 - cos_o ** 2), 0.0, cos_o])
+    wo_h = h @ wo
+    cos_i = (2.0 * wo_h[:, None] * h - wo)[:, 2]
+    base = np.where((cos_i > 0) & (wo_h > 0), wo_h / (cos_o * cos_h), 0.0)
+
+    def lam(cos):
+        cos = np.clip(cos, 1e-9, 1.0)
+        return (np.sqrt(1.0 + alpha ** 2 * (1.0 - cos ** 2) / cos ** 2) - 1.0) / 2.0
+    li, lo = lam(cos_i), lam(cos_o)
+    return (base / (1.0 + li + lo)).mean() / (base / ((1.0 + li) * (1.0 + lo))).mean()
+
+
+@pytest.mark.slow
+def test17_the_rough_mirror_difference_is_smiths_two_forms(scenes_dir, tmp_path, rng):
+    """The declared difference of :func:`cycles.rough_mirrors`, measured: sun_glossy's floor (roughness
+    0.25, alpha 0.0625) alone under a white environment (0.5), 96 px. Per image row, Cycles' mean over
+    Mitsuba's (its path tracer) matches the ratio of the two shadowing forms' albedos at that row's view
+    cosine (a numpy integration, :func:`_ggx_albedo_ratio`) within 0.0015, and is above 1.004 on the
+    most grazing row. Fails when either renderer changes its shadowing (the declaration would then be
+    wrong), or the white mirror is not Fresnel-free on either side."""
+    from envmap_core.camera import camera_frame, unproject
+    from envmap_core.image_io import write_image
+    scene = _scene(scenes_dir, "sun_glossy", 96)
+    white = tmp_path / "white.exr"
+    write_image(white, np.full((64, 128, 3), 0.5, np.float32))
+    environment = dataclasses.replace(scene.environment, procedural=None, sky=None, equirect=str(white))
+    scene = dataclasses.replace(scene, environment=environment,
+                                objects=tuple(o for o in scene.objects if o.name == "floor"))
+    mask = _mask(scene)
+    mitsuba = np.mean([groundtruth.render(scene, integrator="path", spp=1024, seed=s, sampler="ldsampler")
+                       for s in (0, 1)], 0)
+    blender = np.mean(_cycles(scene, 1024), 0)
+    frame = camera_frame(scene.camera)
+    luminance = np.array([0.2126, 0.7152, 0.0722])
+    rows = [row for row in range(mask.shape[0]) if mask[row].all()][::3]
+    assert len(rows) >= 4, rows
+    measured, predicted = [], []
+    for row in rows:
+        direction = unproject(frame, np.array([[frame.width / 2, row + 0.5]]), np.ones(())) @ frame.rotation
+        cos_o = float(-direction[0, 1] / np.linalg.norm(direction[0]))       # the floor's normal is +y
+        measured.append(float((blender[row] @ luminance).sum() / (mitsuba[row] @ luminance).sum()))
+        predicted.append(_ggx_albedo_ratio(0.25 ** 2, cos_o, rng))
+    assert np.max(np.abs(np.subtract(measured, predicted))) < 0.0015, (rows, measured, predicted)
+    assert measured[0] > 1.004, measured

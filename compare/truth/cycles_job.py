@@ -17,9 +17,9 @@ is one failed render). The job (written by :func:`compare.truth.cycles.job`) nam
       ``roughconductor``; not ``Multiscatter GGX``) at roughness r (Cycles squares it: alpha = r^2);
       r = 0 is a delta mirror. One difference stays: Cycles' GGX shadowing-masking is Smith's
       height-correlated ``1 / (1 + L(i) + L(o))``, Mitsuba's the separable ``G1(i) G1(o)``; the two
-      give the same albedo up to r = 0.25 and differ at grazing angles above (r = 0.8 at cos 0.2:
-      11 % brighter in Cycles, a numpy integration of both): rough_spheres' r = 0.8 sphere alone is
-      4 dB below the floors, the others agree;
+      give nearly the same albedo where both directions are steep and differ at grazing angles (r = 0.8
+      at cos 0.2: 11 % brighter in Cycles; r = 0.25 at cos 0.08: 0.8 %; numpy integrations of both,
+      tests/test_cycles.py test17), declared by :func:`compare.truth.cycles.rough_mirrors`;
     - ``{"type": "glass", "ior": n}``: a ``Glass BSDF``, white, roughness 0, ``ior`` n, two-sided. It
       does not scale the radiance a ray carries across by eta^2, as Mitsuba's ``dielectric`` does:
       through a closed object the factors cancel, through an open sheet they do not
@@ -40,6 +40,11 @@ is one failed render). The job (written by :func:`compare.truth.cycles.job`) nam
 
 Conventions
 -----------
+- Normals: mirrors and glass shade with the export's own vertex normals, exactly (the corner
+  attribute ``EXACT_NORMAL``, :func:`_exact_normals`), not the importer's custom normals, which
+  Blender stores quantized (up to 0.037 deg off); and with Cycles' "bump map correction" off:
+  Cycles would otherwise bend a smooth-shaded normal toward its face's wherever the mirror direction
+  dips below the triangle (at a silhouette), where Mitsuba shades with the normal as given.
 - Axes: the importer turns glTF's +Y-up world into Blender's +Z-up one: ``(x, y, z)`` becomes
   ``(x, -z, y)``. The walls' matrices and the world's lookup are converted the same way here.
 - The world: Mitsuba's ``envmap`` reads a direction d (project axes) at ``u = atan2(d.x, -d.z) / 2 pi``
@@ -64,6 +69,8 @@ import sys
 
 import bpy
 import mathutils
+import mathutils.kdtree
+import numpy as np
 
 __all__ = ["main"]
 
@@ -77,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.import_scene.gltf(filepath=job["gltf"])
     scene = bpy.context.scene
+    _exact_normals(job["gltf"])
     _replace_materials(job["objects"])
     for wall in job["walls"]:
         _wall(wall)
@@ -141,6 +149,87 @@ def _image_texture(tree, image):
     return node
 
 
+def _gltf_float_array(document: dict, blob: bytes, index: int) -> np.ndarray:
+    accessor = document["accessors"][index]
+    view = document["bufferViews"][accessor["bufferView"]]
+    width = {"VEC2": 2, "VEC3": 3}[accessor["type"]]
+    if accessor["componentType"] != 5126 or view.get("byteStride", 4 * width) != 4 * width:
+        raise ValueError(f"accessor {index} is not tightly packed float32")
+    offset = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    return np.frombuffer(blob, np.float32, accessor["count"] * width, offset).reshape(-1, width)
+
+
+def _exact_normals(gltf: str) -> None:
+    """Give every imported mesh the export's own vertex normals, exactly, as the corner attribute
+    ``EXACT_NORMAL`` (object space, Blender's axes), which the mirror and glass surfaces read.
+
+    Blender's importer keeps a glTF normal as a custom normal, which it stores quantized in a
+    per-corner space: up to 0.037 deg off on sphere_distant's sphere. The reflected direction turns
+    twice as far, which moves the sun's tiny image in the mirror by a few hundredths of a pixel:
+    enough to split a 600-unit spot differently between two pixels. Each corner gets the normal of
+    the export's vertex at its position (the one nearest its custom normal where vertices at one
+    position differ, a hard edge); a position the export does not hold is an error.
+    """
+    with open(gltf, encoding="utf-8") as handle:
+        document = json.load(handle)
+    with open(os.path.join(os.path.dirname(gltf), document["buffers"][0]["uri"]), "rb") as handle:
+        blob = handle.read()
+    by_node = {node["name"]: node["mesh"] for node in document["nodes"] if "mesh" in node}
+    for obj in bpy.data.objects:
+        if obj.type != "MESH" or obj.name not in by_node:
+            continue
+        attributes = document["meshes"][by_node[obj.name]]["primitives"][0]["attributes"]
+        # glTF's +Y-up (x, y, z) is Blender's (x, -z, y), in the mesh data as in the world
+        swap = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+        positions = _gltf_float_array(document, blob, attributes["POSITION"]).astype(np.float64) @ swap.T
+        normals = _gltf_float_array(document, blob, attributes["NORMAL"]).astype(np.float64) @ swap.T
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        mesh = obj.data
+        tree = mathutils.kdtree.KDTree(len(positions))
+        for i, position in enumerate(positions):
+            tree.insert(position, i)
+        tree.balance()
+        extent = float(np.abs(positions).max()) if len(positions) else 1.0
+        tolerance = 1.0e-5 * max(extent, 1.0)
+        corner_vertices = np.empty(len(mesh.loops), np.int64)
+        mesh.loops.foreach_get("vertex_index", corner_vertices)
+        coordinates = np.empty(3 * len(mesh.vertices))
+        mesh.vertices.foreach_get("co", coordinates)
+        coordinates = coordinates.reshape(-1, 3)
+        imported = np.empty(3 * len(mesh.loops))
+        mesh.corner_normals.foreach_get("vector", imported)
+        imported = imported.reshape(-1, 3)
+        exact = np.empty((len(mesh.loops), 3))
+        for corner, vertex in enumerate(corner_vertices):
+            found = tree.find_range(coordinates[vertex], tolerance)
+            if not found:
+                raise ValueError(f"{obj.name}: vertex {vertex} of the imported mesh is not in the export")
+            candidates = normals[[index for _, index, _ in found]]
+            exact[corner] = candidates[int(np.argmax(candidates @ imported[corner]))]
+        attribute = mesh.attributes.new("EXACT_NORMAL", "FLOAT_VECTOR", "CORNER")
+        attribute.data.foreach_set("vector", exact.astype(np.float32).reshape(-1))
+
+
+def _exact_normal(tree):
+    """The surface's shading normal from ``EXACT_NORMAL`` (interpolated, world space, facing the ray as
+    Cycles' own normal does: flipped on a back face)."""
+    nodes, links = tree.nodes, tree.links
+    attribute = nodes.new("ShaderNodeAttribute")
+    attribute.attribute_type = "GEOMETRY"
+    attribute.attribute_name = "EXACT_NORMAL"
+    transform = nodes.new("ShaderNodeVectorTransform")
+    transform.vector_type = "NORMAL"
+    transform.convert_from, transform.convert_to = "OBJECT", "WORLD"
+    links.new(attribute.outputs["Vector"], transform.inputs["Vector"])
+    facing = nodes.new("ShaderNodeNewGeometry")
+    sign = _math(tree, "SUBTRACT", 1.0, _math(tree, "MULTIPLY", facing.outputs["Backfacing"], 2.0))
+    scale = nodes.new("ShaderNodeVectorMath")
+    scale.operation = "SCALE"
+    links.new(transform.outputs["Vector"], scale.inputs[0])
+    links.new(sign, scale.inputs["Scale"])
+    return scale.outputs["Vector"]
+
+
 def _replace_materials(objects: dict) -> None:
     for obj in list(bpy.data.objects):
         if obj.type != "MESH":
@@ -157,6 +246,7 @@ def _replace_materials(objects: dict) -> None:
             glossy.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
             glossy.inputs["Roughness"].default_value = float(spec["roughness"])
             glossy.inputs["Anisotropy"].default_value = 0.0
+            tree.links.new(_exact_normal(tree), glossy.inputs["Normal"])
             surface = _one_sided(tree, glossy.outputs["BSDF"])
         elif spec["type"] == "glass":
             glass = tree.nodes.new("ShaderNodeBsdfGlass")
@@ -164,12 +254,16 @@ def _replace_materials(objects: dict) -> None:
             glass.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
             glass.inputs["Roughness"].default_value = 0.0
             glass.inputs["IOR"].default_value = float(spec["ior"])
+            tree.links.new(_exact_normal(tree), glass.inputs["Normal"])
             surface = glass.outputs["BSDF"]
         elif spec["type"] == "texture":
             surface = _emission(tree, _load_linear(spec["image"]) if "image" in spec else _base_colour_image(old))
         else:
             raise ValueError(f"unknown surface {spec['type']!r}")
         tree.links.new(surface, output.inputs["Surface"])
+        # no bending of the shading normal toward the face's where its mirror direction would dip
+        # below the triangle (Cycles' "bump map correction"): Mitsuba shades with the normal as given
+        material.cycles.use_bump_map_correction = False
         obj.data.materials.clear()
         obj.data.materials.append(material)
 
