@@ -232,7 +232,9 @@ def _agreements(scenes, settings, parts, **run) -> dict[str, dict]:
         out[scene.name] = agreement.scene_agreement([r for r in results if r.case.tag[1] == scene.name],
                                                     restrictions.get(scene.name, ()),
                                                     hdr=plans.hdr_environment(scene),
-                                                    open_glass=cycles.open_glass(scene))
+                                                    open_glass=cycles.open_glass(scene),
+                                                    rough_mirrors=cycles.rough_mirrors(scene),
+                                                    objects=[o.name for o in scene.objects])
     return out
 
 

@@ -494,3 +494,30 @@ def test19_cycles_ranking_counts_only_flips_beyond_the_margin():
     assert ranking["mitsuba"] == ["c", "d", "a", "b"] and ranking["cycles"] == ["d", "c", "b", "a"]
     assert "a ahead of b" in write._ranking_text(ranking)
     assert write._cycles_ranking([entries[-1]]) is None
+
+
+def test20_strict_fails_on_a_flagged_scene_unless_its_difference_is_declared():
+    """``report --strict``'s flags (:func:`write.strict_flags`) from three scenes' agreement lines: one
+    flagged with an undeclared cause fails, one flagged whose translation declares the difference (an open
+    glass sheet) does not, one that agrees does not, and one Cycles could not render does not; the line
+    carries the scene, the numbers and the cause. Fails when a declared difference fails a strict run (the
+    shipped glass_teapot would fail every one), or an undeclared one stops failing it."""
+    from compare.report import write
+    measured = {"psnr_masked": 40.0, "psnr": 41.0, "flip_masked": 0.02, "masked": True, "spp": 64, "seeds": [0, 1],
+                "bounces": 1, "max_depth": 3, "seconds": 2.0, "agrees": False,
+                "floors": {"mitsuba": 50.0, "cycles": 52.0, "combined": 47.9}}
+    entries = [
+        {"name": "undeclared", "agreement": {"measured": measured, "flagged": True, "cause": "the object 'a'",
+                                             "declared": []}},
+        {"name": "open", "agreement": {"measured": measured, "flagged": True, "cause": "declared: an open sheet",
+                                       "declared": ["teapot"]}},
+        {"name": "agrees", "agreement": {"measured": {**measured, "agrees": True}, "flagged": False, "cause": None,
+                                         "declared": []}},
+        {"name": "skipped", "agreement": {"skipped": "a mix has no glTF material"}},
+        {"name": "no cycles", "agreement": None}]
+    flags = write.strict_flags(entries)
+    assert len(flags) == 1 and flags[0].startswith("undeclared: Mitsuba and Cycles disagree (Mitsuba against "
+                                                   "Cycles 40.00 dB masked PSNR"), flags
+    assert flags[0].endswith("likely cause: the object 'a'")
+    assert write.ReportOutcome(Path("index.html"), flagged=flags).strict_exit_code() == 1
+    assert write.ReportOutcome(Path("index.html"), flagged=write.strict_flags(entries[1:])).strict_exit_code() == 0

@@ -20,7 +20,7 @@ from typing import Any, Sequence
 from compare.engine import CaseResult
 from compare.scoring import metrics
 
-__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "HDR_CAVEAT", "OPEN_GLASS", "flagged_scenes"]
+__all__ = ["comparison", "scene_agreement", "UNEXPLAINED", "HDR_CAVEAT", "OPEN_GLASS", "ROUGH_GGX", "flagged_scenes"]
 
 UNEXPLAINED = ("the light between objects or after more scatterings than the restricted comparisons reached: "
                "every one of them agrees")
@@ -58,39 +58,69 @@ def comparison(result: CaseResult) -> dict[str, Any]:
 OPEN_GLASS = ("declared: the glass {names} is an open sheet, where Mitsuba's dielectric scales the radiance a ray "
               "carries across it by eta^2 and Cycles' Glass BSDF does not (through a closed object the factors "
               "cancel)")
+ROUGH_GGX = ("declared: the rough mirror {name!r} is shadowed by Smith's height-correlated term in Cycles and the "
+             "separable one in Mitsuba, which is never brighter, and darker where a direction is grazing (about "
+             "0.8 % at a view cosine of 0.08 and roughness 0.25); the restricted comparison finds the difference "
+             "in that object")
 HDR_CAVEAT = ("; or the references' own noise, which two seeds' spread understates where the light arrives "
               "through rare paths (an environment brighter than 1: a sun): more samples on either side tell")
 
 
 def scene_agreement(results: Sequence[CaseResult], restrictions: Sequence[Any] = (), *,
-                    hdr: bool = False, open_glass: Sequence[str] = ()) -> dict[str, Any]:
+                    hdr: bool = False, open_glass: Sequence[str] = (), rough_mirrors: Sequence[str] = (),
+                    objects: Sequence[str] = ()) -> dict[str, Any]:
     """A scene's agreement line from its agreement results (the scene's own, tag ``(..., None)``, and
     its restricted ones, tagged with the restriction's name) and the restrictions run
     (:class:`compare.engine.plans.Restriction`, in the order a cause is sought): the scene's
     :func:`comparison`, ``flagged``, ``cause`` (None unless flagged; with ``hdr``, an environment
-    brighter than 1, it also names the references' noise, :data:`HDR_CAVEAT`; with ``open_glass``, the
-    glass objects that are open sheets, it names the two truths' declared difference there,
-    :data:`OPEN_GLASS`) and ``restrictions`` (each one's comparison); ``declared``: the open glass objects
-    (the difference is by design, see :func:`compare.truth.cycles.open_glass`)."""
+    brighter than 1, it also names the references' noise, :data:`HDR_CAVEAT`), ``restrictions`` (each
+    one's comparison) and ``declared``: the objects whose difference the two translations declare, which
+    the flag then names first and which fails no ``report --strict``:
+
+    - ``open_glass``, the glass objects that are open sheets (:func:`compare.truth.cycles.open_glass`,
+      :data:`OPEN_GLASS`): declared whenever the scene is flagged;
+    - ``rough_mirrors``, the rough mirrors (:func:`compare.truth.cycles.rough_mirrors`, :data:`ROUGH_GGX`):
+      declared only where the restricted comparisons find the difference in one of them, the first to
+      disagree being that object alone, or, in a scene of that one object (``objects``, the scene's object
+      names), the background agreeing.
+    """
     main = next((r for r in results if r.case.tag[2] is None), None)
     if main is None:
-        return {"measured": None, "flagged": False, "cause": None, "restrictions": []}
+        return {"measured": None, "flagged": False, "cause": None, "restrictions": [], "declared": []}
     measured = comparison(main)
     flagged = measured["agrees"] is False
     by_name = {r.case.tag[2]: comparison(r) for r in results if r.case.tag[2] is not None}
     ordered = [by_name[x.name] for x in restrictions if x.name in by_name]
-    cause = None
+    cause, declared = None, []
     if flagged:
-        cause = next((x.cause for x in restrictions if (by_name.get(x.name) or {}).get("agrees") is False), None)
+        first = next((x for x in restrictions if (by_name.get(x.name) or {}).get("agrees") is False), None)
+        cause = first.cause if first is not None else None
         if cause is None:
             cause = (UNEXPLAINED if ordered and all(c.get("agrees") for c in ordered)
                      else "not found: the restricted comparisons did not run or could not be judged")
         if hdr:
             cause += HDR_CAVEAT
+        rough = _rough_culprit(first, ordered, rough_mirrors, objects)
+        if rough is not None:
+            cause = ROUGH_GGX.format(name=rough) + "; the restricted comparisons: " + cause
+            declared.append(rough)
         if open_glass:
             cause = OPEN_GLASS.format(names=", ".join(map(repr, open_glass))) + "; the restricted comparisons: " + cause
+            declared[:0] = list(open_glass)
     return {"measured": measured, "flagged": flagged, "cause": cause, "restrictions": ordered,
-            "declared": list(open_glass)}
+            "declared": declared}
+
+
+def _rough_culprit(first, ordered: Sequence[dict], rough_mirrors: Sequence[str], objects: Sequence[str]) -> str | None:
+    """The rough mirror the restricted comparisons find the difference in, or None (see scene_agreement)."""
+    if len(objects) == 1:
+        background = next((c for c in ordered if c.get("restriction") == "background"), None)
+        found = background is not None and background.get("agrees") is True
+        return objects[0] if found and objects[0] in rough_mirrors else None
+    if first is not None and first.name.startswith("object "):
+        name = first.name[len("object "):]
+        return name if name in rough_mirrors else None
+    return None
 
 
 def flagged_scenes(results: Sequence[CaseResult]) -> list[str]:

@@ -68,7 +68,7 @@ from compare.scoring import display as display_transform
 from compare.scoring import errormaps, metrics
 
 __all__ = ["REPORT_SCHEMA", "ReportSettings", "FULL", "QUICK", "prepare_folder", "write_pages",
-           "ReportOutcome"]
+           "ReportOutcome", "strict_flags"]
 
 REPORT_SCHEMA = 1
 
@@ -326,11 +326,17 @@ def write_pages(scenes: Sequence[Scene], results: Sequence[engine.CaseResult], o
     _write_text(out_dir / "summary.md", _summary_markdown(document))
     _write_text(out_dir / "index.html", _html(document))
     false_claims = tuple(f"{c['claim']}: {c['measured']}" for c in document["checks"] if c["holds"] is False)
-    # a difference the scene's translation declares (an open glass sheet) is shown, but fails no --strict run
-    flagged = tuple(f"{r['name']}: Mitsuba and Cycles disagree ({_agreement_text(r['agreement'])}); likely cause: "
-                    f"{r['agreement']['cause']}" for r in scene_entries
-                    if (r.get("agreement") or {}).get("flagged") and not r["agreement"].get("declared"))
-    return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims, profile, flagged)
+    return ReportOutcome(out_dir / "index.html", tuple(failed), false_claims, profile, strict_flags(scene_entries))
+
+
+def strict_flags(scene_entries: Sequence[dict]) -> tuple[str, ...]:
+    """The flagged scenes that fail ``report --strict``, one line each (the agreement and its cause), from
+    the scenes' entries (``name`` and ``agreement``, :func:`compare.report.agreement.scene_agreement`): every
+    flagged scene but one whose difference its translation declares (``declared``: an open glass sheet),
+    which the page and metrics.json show all the same."""
+    return tuple(f"{r['name']}: Mitsuba and Cycles disagree ({_agreement_text(r['agreement'])}); likely cause: "
+                 f"{r['agreement']['cause']}" for r in scene_entries
+                 if (r.get("agreement") or {}).get("flagged") and not r["agreement"].get("declared"))
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,8 @@ Mitsuba's BSDFs, is :mod:`compare.truth.cycles_job`'s docstring.
   scatters (:func:`unsupported`); where nothing does, B = 0 follows the same paths.
 - :func:`open_glass`: the glass objects through which the two truths differ by design (an open sheet:
   Mitsuba scales transmitted radiance by eta^2, Cycles does not);
+- :func:`rough_mirrors`: the rough mirrors, whose GGX lobes the two truths shadow by two forms of Smith's
+  term (height-correlated in Cycles, separable in Mitsuba): a declared difference, at grazing angles;
 - :func:`unsupported`: what this truth cannot render, as one line (a scene glTF cannot express, a
   scene with directional lights, which the export does not carry).
 
@@ -62,7 +64,7 @@ from compare.truth import cache, groundtruth
 from compare.truth.translate import FAR_BOX_SCALE, lat_long_source, scene_extent
 
 __all__ = ["EXTRA", "JOB_SCRIPT", "FORMAT", "DEFAULT_TIMEOUT_S", "CyclesUnavailable", "CyclesError", "available",
-           "blender_version", "blender_bounces", "unsupported", "open_glass", "write_job", "run_job", "render", "render_cached",
+           "blender_version", "blender_bounces", "unsupported", "open_glass", "rough_mirrors", "write_job", "run_job", "render", "render_cached",
            "cache_key"]
 
 EXTRA = "cycles"                                    # pip install .[cycles]
@@ -145,6 +147,20 @@ def open_glass(scene: Scene) -> list[str]:
         if (counts == 1).any():
             names.append(obj.name)
     return names
+
+
+def rough_mirrors(scene: Scene) -> list[str]:
+    """The names of the scene's rough mirrors (roughness above 0), where the two truths' GGX lobes differ by
+    design in their shadowing-masking term.
+
+    Cycles' Glossy BSDF uses Smith's height-correlated form ``1 / (1 + L(i) + L(o))``, Mitsuba's
+    ``roughconductor`` the separable ``G1(i) G1(o) = 1 / ((1 + L(i)) (1 + L(o)))``, which is never larger:
+    the same albedo where both directions are steep, Cycles brighter where one is grazing. Measured on
+    sun_glossy's floor (roughness 0.25) alone under a white environment, 96 px: the ratio of Cycles' row
+    means to Mitsuba's is 1.0079 at a view cosine of 0.081 and 1.0013 at 0.171, where a numpy integration
+    of the two forms (tests/test_cycles.py, which shares no code with either) predicts 1.0076 and 1.0011.
+    """
+    return [obj.name for obj in scene.objects if isinstance(obj.material, Mirror) and obj.material.roughness > 0.0]
 
 
 def _surface(scene: Scene, index: int) -> dict:
