@@ -34,7 +34,9 @@ def _finite(value) -> float | None:
 def comparison(result: CaseResult) -> dict[str, Any]:
     """One agreement case's numbers: its scores, the floors (``mitsuba``, ``cycles``, ``combined``),
     ``agrees`` (None where not measurable) and what Cycles took (``seconds``, ``spp``, ``seeds``,
-    ``blender``); ``error`` for a failed case."""
+    ``blender``); ``identical``: the two images are equal where judged (an infinite PSNR, which JSON
+    holds as null: a restriction that shows nothing, black in both or clipped alike); ``error`` for a
+    failed case."""
     cycles_info = dict(result.reference)
     out: dict[str, Any] = {"id": result.case.id, "restriction": result.case.tag[2],
                            "spp": cycles_info.get("spp"), "seeds": cycles_info.get("seeds"),
@@ -50,7 +52,7 @@ def comparison(result: CaseResult) -> dict[str, Any]:
     judged = result.scores.get("psnr_masked" if masked else "psnr")
     return {**out, **{k: result.scores.get(k) for k in _SCORES}, "masked": masked, "judged_on":
             "psnr_masked" if masked else "psnr", "floors": {**floors, "combined": _finite(combined)},
-            "agrees": metrics.truths_agree(judged, raw),
+            "agrees": metrics.truths_agree(judged, raw), "identical": judged is not None and math.isinf(judged),
             "mitsuba": {k: result.truth.get(k) for k in ("integrator", "ss", "spp", "seeds", "jitter", "sampler",
                                                            "max_depth")}}
 
