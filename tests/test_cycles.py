@@ -422,19 +422,6 @@ def test16_a_rough_mirror_is_declared_only_where_the_restrictions_find_it(scenes
     assert line("background", objects=["floor"], rs=single)["declared"] == []
 
 
-def test18_a_restriction_that_shows_nothing_is_identical_not_missing():
-    """sun_glossy's background alone is black in both truths (its camera sees only the ground below the
-    sky's horizon): an infinite PSNR, which metrics.json holds as null. The comparison says ``identical``
-    (so the page does not print it as a missing score) and agrees; a finite score is not identical.
-    Fails when an infinite PSNR is read as missing or as a disagreement."""
-    from compare.report import agreement
-    black = agreement.comparison(_fake_agreement("sun_glossy", "background", math.inf))
-    assert black["identical"] is True and black["agrees"] is True
-    measured = agreement.comparison(_fake_agreement("sun_glossy", "background", 55.0))
-    assert measured["identical"] is False and measured["agrees"] is True
-    assert agreement.comparison(_fake_agreement("sun_glossy", "background", 40.0))["agrees"] is False
-
-
 def _ggx_albedo_ratio(alpha, cos_o, rng, n=2_000_000):
     """Independent numpy integration (no code shared with either renderer): the directional albedo of a
     white GGX mirror (F = 1) at view cosine ``cos_o``, under Smith's height-correlated shadowing over the
@@ -489,3 +476,16 @@ def test17_the_rough_mirror_difference_is_smiths_two_forms(scenes_dir, tmp_path,
         predicted.append(_ggx_albedo_ratio(0.25 ** 2, cos_o, rng))
     assert np.max(np.abs(np.subtract(measured, predicted))) < 0.0015, (rows, measured, predicted)
     assert measured[0] > 1.004, measured
+
+
+def test18_a_restriction_that_shows_nothing_is_identical_not_missing():
+    """sun_glossy's background alone is black in both truths (its camera sees only the ground below the
+    sky's horizon): an infinite PSNR, which metrics.json holds as null. The comparison says ``identical``
+    (so the page does not print it as a missing score) and agrees; a finite score is not identical.
+    Fails when an infinite PSNR is read as missing or as a disagreement."""
+    from compare.report import agreement
+    black = agreement.comparison(_fake_agreement("sun_glossy", "background", math.inf))
+    assert black["identical"] is True and black["agrees"] is True
+    measured = agreement.comparison(_fake_agreement("sun_glossy", "background", 55.0))
+    assert measured["identical"] is False and measured["agrees"] is True
+    assert agreement.comparison(_fake_agreement("sun_glossy", "background", 40.0))["agrees"] is False
