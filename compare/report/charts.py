@@ -93,10 +93,13 @@ def _draw_panel(axes, methods: Sequence[dict], ladder: Sequence[Rung], metric: s
 
 
 def _save(figure: Figure, stem) -> list[str]:
+    """Write ``stem.png`` and ``stem.svg``; the layout is solved once, for the PNG, and kept for the SVG
+    (constrained layout is most of a chart's time, and solving it again moves nothing)."""
     paths = []
     for suffix in (".png", ".svg"):
         path = f"{stem}{suffix}"
         write_atomic(path, lambda temporary: figure.savefig(temporary, dpi=110))
+        figure.set_layout_engine("none")
         paths.append(path)
     return paths
 
