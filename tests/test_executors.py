@@ -65,9 +65,26 @@ def _square_loudly(k):
     return k * k
 
 
+def _crash_in_a_dask_worker():
+    """SIGSEGV in a Dask worker process, this process's pid anywhere else (as a crash that only
+    two Dask workers side by side have shown)."""
+    from distributed import get_worker
+    try:
+        get_worker()
+    except ValueError:                   # not in a worker
+        return os.getpid()
+    ctypes.string_at(0)
+
+
 def _deaths_logged(caplog):
     return [r.getMessage() for r in caplog.records
-            if r.name == "compare.engine.executors" and r.levelno == logging.WARNING]
+            if r.name == "compare.engine.executors" and r.levelno == logging.WARNING
+            and "once more in a fresh process" not in r.getMessage()]
+
+
+def _fresh_retries_logged(caplog):
+    return [r.getMessage() for r in caplog.records
+            if r.name == "compare.engine.executors" and "once more in a fresh process" in r.getMessage()]
 
 
 # ---------------------------------------------------------------------------- tests
@@ -79,13 +96,14 @@ def test01_a_task_that_segfaults_twice_fails_naming_the_signal_where_and_what_it
     spans lines."""
     out = dict(executor.map(_read_null, [("case-a",)], labels=["flat/crashy"]))
     failure = out[0]
-    assert isinstance(failure, TaskFailure) and failure.attempts == 2
+    assert isinstance(failure, TaskFailure) and failure.attempts == 3
     message = failure.message
     assert "\n" not in message, message
     assert message.startswith("KilledWorker: the worker process died on both attempts: 1) pid "), message
-    assert message.count(SIGSEGV) == 2, message
-    pids = re.findall(r"\d\) pid (\d+) ", message)
-    assert len(set(pids)) == 2, message                   # the retry ran in another process
+    assert message.count(SIGSEGV) == 3, message          # two workers, then a fresh process of its own
+    assert re.search(rf"; 3\) in a fresh process: pid \d+ {re.escape(SIGSEGV)}$", message), message
+    pids = re.findall(r"\d\) (?:in a fresh process: )?pid (\d+) ", message)
+    assert len(set(pids)) == 3, message                   # each retry ran in another process
     assert message.count(f"at string_at (__init__.py:") == 2 and "from _read_null (test_executors.py:" in message
     assert message.count("stderr: case-a: reading address 0") == 2, message
     assert re.search(r"rss \d+ MiB \(peak \d+ MiB\)", message), message
@@ -128,7 +146,7 @@ def test04_healthy_tasks_beside_a_crashing_one_keep_their_results_and_their_stde
     assert all(f"square of {k}\n" in err for k in range(5)), err
     mixed = dict(executor.map(_square_or_crash, [(k,) for k in range(6)]))
     assert {k: v for k, v in mixed.items() if k != 2} == {k: k * k for k in range(6) if k != 2}
-    assert isinstance(mixed[2], TaskFailure) and mixed[2].message.count(SIGSEGV) == 2
+    assert isinstance(mixed[2], TaskFailure) and mixed[2].message.count(SIGSEGV) == 3
 
 
 def test05_a_task_that_raises_after_its_worker_died_says_both(executor, tmp_path):
@@ -161,3 +179,17 @@ def test06_causes_read_as_the_kernel_and_dask_would_say_them():
         "killed by SIGTERM (signal 15; the worker memory limit is 1.0 GiB)"
     assert WorkerDeath(1, term, peak_rss=2**20, memory_limit=2**30).cause() == "killed by SIGTERM (signal 15)"
     assert WorkerDeath(7, 1).describe() == "pid 7 exited with code 1"
+
+
+def test07_a_task_killed_by_a_signal_in_both_workers_succeeds_in_a_fresh_process(executor, caplog):
+    """A task that crashes (SIGSEGV) in every Dask worker and runs anywhere else: its result comes
+    from a fresh process spawned outside Dask (its pid, neither this process's nor a worker's), and
+    the retry is logged with both deaths. Fails when a native crash on both attempts is called
+    failed without that third attempt, or when the third attempt runs in a Dask worker again."""
+    workers = set(executor.client.run(os.getpid).values())
+    out = dict(executor.map(_crash_in_a_dask_worker, [()], labels=["glass/crashy"]))
+    assert isinstance(out[0], int), out[0]
+    assert out[0] != os.getpid() and out[0] not in workers, (out[0], workers)
+    retries = _fresh_retries_logged(caplog)
+    assert len(retries) == 1 and retries[0].startswith("glass/crashy: KilledWorker: the worker process died on "
+                                                      "both attempts") and retries[0].count(SIGSEGV) == 2, retries

@@ -19,7 +19,11 @@ task runs), the innermost frames that Python's fault handler found and the task'
 lines (a worker's stderr goes to a file in a temporary folder, relayed to this process's stderr
 line by line). Each death is logged (this module's ``logging`` logger, a warning) and, once the
 task has died on both attempts, is part of its :class:`TaskFailure` message; the retry runs in
-another worker process (the dead one is gone). At most one task per worker thread is in flight,
+another worker process (the dead one is gone). A task whose worker was killed by a signal on both
+attempts (a native crash) runs once more in a fresh process of its own, spawned here outside Dask
+(:func:`_in_fresh_process`), before it is called failed: Mitsuba's LLVM kernels have been seen to
+crash (SIGSEGV in a ray-intersection kernel) in two Dask workers that render side by side, never in
+plain processes doing the same. At most one task per worker thread is in flight,
 so a worker that dies takes only its own task with it, not the one queued behind it.
 """
 
@@ -482,6 +486,41 @@ def _death_message(error: KilledWorker, deaths: Sequence[WorkerDeath]) -> str:
         f"{attempt}) {death.describe()}" for attempt, death in enumerate(deaths, 1))
 
 
+def _fresh_main(connection, function, args, threads: int) -> None:
+    """The body of :func:`_in_fresh_process`'s child: cap drjit's threads, run the task, send back
+    ``(True, result)`` or ``(False, its one-line error)``."""
+    faulthandler.enable(all_threads=True)
+    if dr.thread_count() != threads:
+        dr.set_thread_count(threads)
+    try:
+        outcome = (True, function(*args))
+    except BaseException as error:        # the task's own error, for the parent to report
+        outcome = (False, one_line(error))
+    connection.send(outcome)
+    connection.close()
+
+
+def _in_fresh_process(function, args, threads: int):
+    """Run ``function(*args)`` once in a fresh process of its own (spawned, not a Dask worker) and
+    return its result; :class:`TaskFailure` (attempt 3) when it raises or the process dies, naming
+    the exit status (``killed by SIGSEGV (signal 11)``)."""
+    import multiprocessing
+    context = multiprocessing.get_context("spawn")
+    receive, send = context.Pipe(duplex=False)
+    process = context.Process(target=_fresh_main, args=(send, function, args, threads), daemon=True)
+    process.start()
+    send.close()
+    try:
+        ok, value = receive.recv()
+    except EOFError:                      # it died before it could answer
+        process.join()
+        return TaskFailure(f"in a fresh process: pid {process.pid} {WorkerDeath(process.pid, process.exitcode).cause()}", 3)
+    finally:
+        receive.close()
+    process.join()
+    return value if ok else TaskFailure(f"in a fresh process: {value}", 3)
+
+
 class DaskExecutor(Executor):
     """Tasks on a ``dask.distributed`` cluster: a LocalCluster of ``workers`` processes, or the
     scheduler at ``scheduler`` (``tcp://host:port``, started with ``dask scheduler`` / ``dask worker``).
@@ -548,9 +587,15 @@ class DaskExecutor(Executor):
                 self._watch.labels[str(future.key)] = labels[index] if index < len(labels) else f"task {index}"
             return future
 
+        cores = os.cpu_count() or 1
+        fresh_threads = cores if exclusive else max(1, cores // max(1, sum(shares.values())))
+
+        def fresh(index):                # how a task killed twice by a signal runs once more
+            return function, arguments[index], fresh_threads
+
         if exclusive:                    # one task at a time on the whole cluster
             for index in range(len(arguments)):
-                yield index, self._outcome(submit(index))
+                yield index, self._outcome(submit(index), fresh(index))
             return
         # at most one task per worker thread in flight: the scheduler charges a worker's death to
         # every task it holds, the one queued behind the task that killed it included
@@ -568,9 +613,11 @@ class DaskExecutor(Executor):
         for future in finished:
             index = futures.pop(future)
             top_up()
-            yield index, self._outcome(future)
+            yield index, self._outcome(future, fresh(index))
 
-    def _outcome(self, future):
+    def _outcome(self, future, fresh=None):
+        """The task's result or its :class:`TaskFailure`; ``fresh`` = (function, args, threads): where
+        both attempts' workers were killed by a signal, the task runs once more in a fresh process."""
         task = str(future.key)
         if self._watch is not None:      # what the workers wrote to stderr before the task ended
             self._watch.relay()
@@ -580,7 +627,15 @@ class DaskExecutor(Executor):
             raise
         except KilledWorker as error:    # its worker died twice
             deaths = self._watch.wait(task, error.allowed_failures + 1) if self._watch else []
-            return TaskFailure(_death_message(error, deaths), error.allowed_failures + 1)
+            message = _death_message(error, deaths)
+            if not (deaths and all(d.exitcode < 0 for d in deaths) and fresh is not None):
+                return TaskFailure(message, error.allowed_failures + 1)
+            # killed by a signal each time (a native crash): once more in a fresh process of its own
+            log.warning("%s: %s; once more in a fresh process", self._watch.labels.get(task, task), message)
+            outcome = _in_fresh_process(*fresh)
+            if isinstance(outcome, TaskFailure):
+                return TaskFailure(f"{message}; 3) {outcome.message}", error.allowed_failures + 2)
+            return outcome
         except Exception as error:       # the task raised twice (perhaps after its worker died)
             message = one_line(error)
             earlier = self._watch.deaths.get(task, []) if self._watch else []
