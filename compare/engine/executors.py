@@ -34,6 +34,7 @@ import functools
 import itertools
 import json
 import logging
+import multiprocessing
 import os
 import re
 import resource
@@ -504,7 +505,6 @@ def _in_fresh_process(function, args, threads: int):
     """Run ``function(*args)`` once in a fresh process of its own (spawned, not a Dask worker) and
     return its result; :class:`TaskFailure` (attempt 3) when it raises or the process dies, naming
     the exit status (``killed by SIGSEGV (signal 11)``)."""
-    import multiprocessing
     context = multiprocessing.get_context("spawn")
     receive, send = context.Pipe(duplex=False)
     process = context.Process(target=_fresh_main, args=(send, function, args, threads), daemon=True)
