@@ -140,9 +140,7 @@ def _on_worker(function, args, shares: dict[str, int], exclusive: bool, black_bo
     cores = os.cpu_count() or 1
     worker = get_worker()
     host = worker.address.rsplit(":", 1)[0]
-    threads = cores if exclusive else max(1, cores // max(1, shares.get(host, 1)))
-    if dr.thread_count() != threads:
-        dr.set_thread_count(threads)
+    _cap_threads(cores if exclusive else max(1, cores // max(1, shares.get(host, 1))))
     box = _BlackBox.of_this_process(black_box) if black_box is not None else None
     if box is None:
         return function(*args)
@@ -151,6 +149,12 @@ def _on_worker(function, args, shares: dict[str, int], exclusive: bool, black_bo
         return function(*args)
     finally:
         box.end()
+
+
+def _cap_threads(threads: int) -> None:
+    """drjit's thread pool at ``threads`` (a task's share of its machine's cores)."""
+    if dr.thread_count() != threads:
+        dr.set_thread_count(threads)
 
 
 def _memory() -> tuple[int | None, int | None]:
@@ -491,8 +495,7 @@ def _fresh_main(connection, function, args, threads: int) -> None:
     """The body of :func:`_in_fresh_process`'s child: cap drjit's threads, run the task, send back
     ``(True, result)`` or ``(False, its one-line error)``."""
     faulthandler.enable(all_threads=True)
-    if dr.thread_count() != threads:
-        dr.set_thread_count(threads)
+    _cap_threads(threads)
     try:
         outcome = (True, function(*args))
     except BaseException as error:        # the task's own error, for the parent to report

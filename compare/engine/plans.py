@@ -113,10 +113,11 @@ def agreement_case(scene: Scene, settings: ReportSettings, restriction: "Restric
 class Restriction:
     """A restricted comparison of the two truths: ``scene`` with part of it left out. ``name`` says
     which part (``"background"``, ``"object <name>"``, ``"max_depth <d>"``); ``cause``, what a
-    disagreement there points at."""
+    disagreement there points at; ``object``, the one object an object restriction keeps (else None)."""
     name: str
     scene: Scene
     cause: str
+    object: str | None = None
 
 
 MAX_DEPTH_STEPS = 4     # the depth ladder of restrictions(): at most this many depths, from 2 up
@@ -136,7 +137,8 @@ def restrictions(scene: Scene) -> list[Restriction]:
     if len(scene.objects) > 1:
         for obj in scene.objects:
             out.append(Restriction(f"object {obj.name}", dataclasses.replace(scene, objects=(obj,)),
-                                   f"the object {obj.name!r} (its mesh, material or export): it alone disagrees"))
+                                   f"the object {obj.name!r} (its mesh, material or export): it alone disagrees",
+                                   object=obj.name))
     depth = default_max_depth(scene)
     for d in range(2, min(depth, 2 + MAX_DEPTH_STEPS)):
         below = "the camera's first hit" if d == 2 else f"max_depth {d - 1}"

@@ -119,10 +119,7 @@ def _rough_culprit(first, ordered: Sequence[dict], rough_mirrors: Sequence[str],
         background = next((c for c in ordered if c.get("restriction") == "background"), None)
         found = background is not None and background.get("agrees") is True
         return objects[0] if found and objects[0] in rough_mirrors else None
-    if first is not None and first.name.startswith("object "):
-        name = first.name[len("object "):]
-        return name if name in rough_mirrors else None
-    return None
+    return first.object if first is not None and first.object in rough_mirrors else None
 
 
 def flagged_scenes(results: Sequence[CaseResult]) -> list[str]:
