@@ -6,6 +6,13 @@ linear images (:func:`encode_linear`) as a script file the page loads with ``<sc
 opened from ``file://`` may load scripts beside it, but not ``fetch()`` them); the page's
 ``display.js`` decodes them and applies the display transform.
 
+Files kept by content: the pages' images (:func:`write_png`, :func:`write_error_map`,
+:func:`write_error_figure`, :func:`write_colorbar`), linear scripts (:func:`write_linear`) and charts (:func:`keep`, the
+charts' modules) are written only when what decides them changed since they were written
+(:func:`envmap_core.files.write_unless_current`): their inputs, and the code and libraries that draw them
+(:func:`drawing_code`). A rerun of the report with nothing changed writes its HTML, JSON and CSV again,
+and no image.
+
 Autoescaping is on: every value a template prints is HTML-escaped unless marked ``safe`` (the
 inline CSS, JS and the JSON data block, which the caller makes safe to embed). Number formats are
 filters, so a template reads like the page: ``{{ e.seconds | ms }}``, ``{{ e.psnr | f(2) }}``.
@@ -15,6 +22,9 @@ from __future__ import annotations
 
 import base64
 import functools
+import hashlib
+import importlib.metadata
+import importlib.util
 import json
 import math
 import zlib
@@ -27,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envmap_core.files import write_text
+from envmap_core.files import write_text, write_unless_current
 from envmap_core.image_io import srgb8, write_image
 
 from compare.errors import InputError
@@ -36,7 +46,8 @@ from compare.scoring import errormaps, metrics
 
 __all__ = ["render_page", "asset", "page_folder", "ms", "fixed", "number", "json_safe",
            "LINEAR_FORMAT", "LINEAR_FORMAT_DOC", "encode_linear", "decode_linear", "linear_script", "viewer_script",
-           "ViewerImage", "write_viewer"]
+           "ViewerImage", "write_viewer", "drawing_code", "content_key", "keep", "write_png", "write_error_map",
+           "write_error_figure", "write_colorbar", "write_linear"]
 
 
 def ms(seconds) -> str:
@@ -185,6 +196,88 @@ def linear_script(images) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------- files kept by content
+
+#: the modules whose code draws the pages' images and charts (their sources are in every key)
+DRAWING_MODULES = ("envmap_core.image_io", "compare.pages", "compare.scoring.errormaps", "compare.report.charts",
+                   "compare.sweeps.page")
+_DRAWING_LIBRARIES = ("numpy", "matplotlib", "imageio", "pillow")
+
+
+@functools.cache
+def drawing_code() -> str:
+    """SHA-256 of the source of :data:`DRAWING_MODULES` and the versions of the libraries they draw with."""
+    digest = hashlib.sha256()
+    for name in DRAWING_MODULES:
+        digest.update(Path(importlib.util.find_spec(name).origin).read_bytes())
+    for library in _DRAWING_LIBRARIES:
+        try:
+            digest.update(f"{library} {importlib.metadata.version(library)}".encode())
+        except importlib.metadata.PackageNotFoundError:
+            digest.update(f"{library} absent".encode())
+    return digest.hexdigest()
+
+
+def _key_json(value):
+    if isinstance(value, np.ndarray):
+        raise TypeError("arrays are keyed by content_key itself")
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    return repr(value)
+
+
+def content_key(*parts) -> str:
+    """SHA-256 naming a drawn file's content: :func:`drawing_code` and ``parts``, each a numpy array (by
+    dtype, shape and bytes) or plain data (lists, dicts, numbers, strings; an object with ``to_dict``)."""
+    digest = hashlib.sha256(drawing_code().encode())
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            array = np.ascontiguousarray(part)
+            digest.update(f"array {array.dtype.str} {array.shape}".encode())
+            digest.update(array.tobytes())
+        else:
+            digest.update(b"data ")
+            digest.update(json.dumps(part, sort_keys=True, default=_key_json).encode())
+    return digest.hexdigest()
+
+
+def keep(paths, parts, write) -> bool:
+    """Call ``write()``, which writes ``paths``, unless they were written from the same ``parts``
+    (:func:`content_key`) by the same code; returns whether it ran."""
+    return write_unless_current(paths, content_key(*parts), write)
+
+
+def write_png(path, image) -> None:
+    """:func:`envmap_core.image_io.write_image` of a PNG, kept by content."""
+    image = np.asarray(image, dtype=np.float32)
+    keep([path], ("png", image), lambda: write_image(path, image))
+
+
+def write_error_map(path, values, *, kind: str, vmax: float = 1.0) -> None:
+    """:func:`compare.scoring.errormaps.write_map`, kept by content."""
+    values = np.asarray(values, np.float64)
+    keep([path], ("map", kind, float(vmax), values), lambda: errormaps.write_map(path, values, kind=kind, vmax=vmax))
+
+
+def write_error_figure(path, values, *, kind: str, vmax: float = 1.0) -> None:
+    """:func:`compare.scoring.errormaps.write_figure` (untitled), kept by content."""
+    values = np.asarray(values, np.float64)
+    keep([path], ("figure", kind, float(vmax), values),
+         lambda: errormaps.write_figure(path, values, kind=kind, vmax=vmax))
+
+
+def write_colorbar(path, *, kind: str, vmax: float = 1.0) -> None:
+    """:func:`compare.scoring.errormaps.write_colorbar`, kept by content."""
+    keep([path], ("colorbar", kind, float(vmax)), lambda: errormaps.write_colorbar(path, kind=kind, vmax=vmax))
+
+
+def write_linear(path, images) -> None:
+    """``path``: the :func:`linear_script` of ``images`` (key -> linear float [H, W, 3]), kept by content."""
+    images = {key: np.asarray(image, np.float32) for key, image in images.items()}
+    parts = ["linear", list(images)] + list(images.values())
+    keep([path], parts, lambda: write_text(path, linear_script(images)))
+
+
 # ---------------------------------------------------------------------------- a viewer's files
 
 @dataclass(frozen=True, eq=False)
@@ -236,18 +329,18 @@ def write_viewer(folder, image_true, images, *, display, reference_label: str, p
     target.mkdir(parents=True, exist_ok=True)
     diffs = [errormaps.abs_difference(image_true, view.image) for view in images]
     vmax = errormaps.absdiff_scale(diffs)
-    write_image(target / "reference.png", image_true)
+    write_png(target / "reference.png", image_true)
     for view, diff in zip(images, diffs):
-        write_image(target / f"{view.key}.png", view.image)
-        errormaps.write_map(target / f"{view.key}.flip.png", view.flip, kind="flip")
-        errormaps.write_map(target / f"{view.key}.absdiff.png", diff, kind="absdiff", vmax=vmax)
-    errormaps.write_colorbar(target / "flip.colorbar.png", kind="flip")
-    errormaps.write_colorbar(target / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
+        write_png(target / f"{view.key}.png", view.image)
+        write_error_map(target / f"{view.key}.flip.png", view.flip, kind="flip")
+        write_error_map(target / f"{view.key}.absdiff.png", diff, kind="absdiff", vmax=vmax)
+    write_colorbar(target / "flip.colorbar.png", kind="flip")
+    write_colorbar(target / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
     # the linear images for an HDR reference or a scene displayed otherwise than the PNGs (0 EV, clip)
     linear = metrics.is_hdr(image_true) or not display.is_default
     if linear:
-        write_text(target / "linear.js", linear_script({f"{prefix}reference": image_true,
-                                                        **{f"{prefix}{view.key}": view.image for view in images}}))
+        write_linear(target / "linear.js", {f"{prefix}reference": image_true,
+                                            **{f"{prefix}{view.key}": view.image for view in images}})
     items = [{"label": reference_label, "src": f"{prefix}reference.png", "flip": None, "absdiff": None,
               "kind": "reference", "figure": None, "linear": f"{prefix}reference" if linear else None}]
     items += [{"label": view.label, "src": f"{prefix}{view.key}.png", "flip": f"{prefix}{view.key}.flip.png",

@@ -120,3 +120,39 @@ def test04_the_report_rerun_reads_its_cases_back(tmp_path):
     for a, b in zip(runs[0]["scenes"], runs[1]["scenes"]):
         assert [(m["label"], m["psnr_masked"]) for m in a["methods"]] == \
             [(m["label"], m["psnr_masked"]) for m in b["methods"]]
+
+
+def _drawn_files(folder: Path) -> dict[str, int]:
+    """Every image, chart and linear script of a report folder, with its modification time (ns)."""
+    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.startswith(".") and p.suffix in (".png", ".svg", ".js")}
+
+
+def test05_a_rerun_into_the_same_folder_writes_pages_only_and_an_edit_redraws_its_scene(tmp_path):
+    """The report twice into one folder with nothing changed: the second run writes its HTML and JSON
+    again and not one image, chart or linear script (counted by modification time); after editing one
+    scene, that scene's images and its chart are drawn again, the other scene's are not, and the
+    summary chart is. Bugs caught: a chart keyed by what changes from run to run (a cached case's
+    ``cached`` flag, a timestamp), so every rerun draws it; an image kept although its scene changed."""
+    paths = _scenes(tmp_path)
+    out = tmp_path / "report"
+
+    def report():
+        outcome = study.write_report(paths, out, settings=TINY, cache_dir=tmp_path / "cache", progress=False,
+                                     reuse_cases=True)
+        assert not outcome.failed
+        return _drawn_files(out)
+
+    first = report()
+    assert any(name.startswith("charts/ball.") for name in first) and "ball/reference.png" in first
+    page = (out / "index.html").stat().st_mtime_ns
+    assert report() == first
+    assert (out / "index.html").stat().st_mtime_ns != page
+    # edit the ball: moved a little
+    paths[0].write_text(scene_toml("mirror", resolution=(16, 12), description="a mirror ball", tessellation=12,
+                                   position=[0.05, 0.0, 0.0]))
+    third = report()
+    assert set(third) == set(first)
+    redrawn = {name for name in first if third[name] != first[name]}
+    assert {"ball/reference.png", "charts/ball.png", "charts/ball.svg", "charts/summary.png"} <= redrawn
+    assert not any(name.startswith(("glass/", "charts/glass.")) for name in redrawn)

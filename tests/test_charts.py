@@ -98,7 +98,9 @@ def test05_scene_and_summary_charts(tmp_path):
     worse = [dict(m, psnr_masked=m["psnr_masked"] - 5) for m in _methods()]
     charts.plot_summary(tmp_path / "summary", {"a": (_methods(), _ladder()), "b": (worse, _ladder()[:3])})
     assert iio.imread(tmp_path / "summary.png").std() > 10
-    assert sorted(os.listdir(tmp_path)) == ["scene.png", "scene.svg", "summary.png", "summary.svg"]
+    # the charts and their stamps (compare.pages.keep), no temporary file left
+    assert sorted(os.listdir(tmp_path)) == [".scene.png.key", ".summary.png.key", "scene.png", "scene.svg",
+                                            "summary.png", "summary.svg"]
 
 
 def test06_charts_skip_missing_values(tmp_path):

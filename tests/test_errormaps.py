@@ -81,3 +81,48 @@ def test05_atomic_write_leaves_nothing_on_failure(tmp_path):
     with pytest.raises(OSError, match="disk full"):
         errormaps.write_atomic(tmp_path / "x.png", failing)
     assert os.listdir(tmp_path) == []
+
+
+def test06_write_unless_current_skips_only_what_it_wrote_from_the_same_key(tmp_path):
+    """A second write with the same key is skipped; another key, a file touched or removed since, or a
+    stamp lost writes again. Bugs caught: the stamp ignoring the key (a changed chart never redrawn), or
+    ignoring the file's state (a file replaced by hand kept as if current)."""
+    from envmap_core.files import write_unless_current
+
+    target, writes = tmp_path / "chart.png", []
+
+    def write(text="a"):
+        writes.append(text)
+        target.write_text(text)
+
+    assert write_unless_current([target], "k1", write) is True
+    assert write_unless_current([target], "k1", write) is False
+    assert write_unless_current([target], "k2", write) is True            # another key
+    os.utime(target, ns=(1, 1))                                            # touched since
+    assert write_unless_current([target], "k2", write) is True
+    target.unlink()                                                        # removed since
+    assert write_unless_current([target], "k2", write) is True
+    (tmp_path / ".chart.png.key").unlink()                                 # the stamp lost
+    assert write_unless_current([target], "k2", write) is True
+    assert write_unless_current([target], "k2", write) is False
+    assert len(writes) == 5
+    with pytest.raises(FileNotFoundError, match="missing.svg"):          # a writer that forgot a file
+        write_unless_current([target, tmp_path / "missing.svg"], "k3", write)
+
+
+def test07_kept_maps_follow_their_values(tmp_path, rng):
+    """compare.pages.write_error_map: the same values keep the file (same bytes, same mtime); a value
+    changed rewrites it with the new map. Bug caught: an array keyed by its shape, not its content."""
+    from compare import pages
+
+    values = rng.random((8, 10))
+    path = tmp_path / "m.flip.png"
+    pages.write_error_map(path, values, kind="flip")
+    before = (path.stat().st_mtime_ns, path.read_bytes())
+    pages.write_error_map(path, values.copy(), kind="flip")
+    assert (path.stat().st_mtime_ns, path.read_bytes()) == before
+    changed = values.copy()
+    changed[3, 4] = 1.0 - changed[3, 4]
+    pages.write_error_map(path, changed, kind="flip")
+    assert path.read_bytes() != before[1]
+    assert np.array_equal(iio.imread(path), errormaps.false_colour(changed, kind="flip"))

@@ -178,8 +178,10 @@ def test01_files_are_written(synthetic_report):
                  "mirror_ball/flip.colorbar.png", "mirror_ball/absdiff.colorbar.png",
                  "mirror_ball/path_16spp.png", "glass_ball/box_projected.fresnel_schlick.png"):
         assert (out / name).is_file(), name
-    # atomic writes leave no temporary files behind
-    assert not [p for p in out.rglob(".*")]
+    # atomic writes leave no temporary files behind: a hidden file is the stamp of a file kept by content
+    # (compare.pages.keep: .<name>.key beside <name>)
+    hidden = [p for p in out.rglob(".*")]
+    assert hidden and all(p.name.endswith(".key") and (p.parent / p.name[1:-4]).is_file() for p in hidden), hidden
 
 
 def test02_page_is_offline_and_complete(synthetic_report):

@@ -8,7 +8,9 @@ as fast and as accurate) is drawn as a grey step line with ringed points.
 
 Inputs are plain data: a method is a dict ``{"label", "seconds", "psnr_masked", "flip_masked",
 ...}`` and the ladder a list of :class:`compare.engine.timing.Rung`. Figures are made with matplotlib's
-object API on the Agg canvas (no pyplot state) and written as PNG and SVG, atomically.
+object API on the Agg canvas (no pyplot state) and written as PNG and SVG, atomically, and only when
+what they draw changed since they were written (:func:`compare.pages.keep`: a rerun of the report
+with nothing changed draws no chart).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from envmap_core.files import write_atomic
+from compare import pages
 from compare.engine.timing import Rung, equal_quality, equal_time
 from compare.scoring.metrics import FLOOR_MARGIN_DB, at_floor, higher_is_better
 
@@ -104,11 +107,28 @@ def _save(figure: Figure, stem) -> list[str]:
     return paths
 
 
+def _paths(stem) -> list[str]:
+    return [f"{stem}{suffix}" for suffix in (".png", ".svg")]
+
+
+def _drawn(methods: Sequence[dict], ladder: Sequence[Rung]) -> list:
+    """What a chart draws of ``methods`` and ``ladder`` (its key, :func:`compare.pages.keep`)."""
+    return [[[m.get("method"), m["label"], m.get("seconds"), *(m.get(k) for k in CHART_METRICS)] for m in methods],
+            [[r.spp, r.seconds, *(r.scores.get(k) for k in CHART_METRICS)] for r in ladder]]
+
+
 def plot_scene(stem, title: str, methods: Sequence[dict], ladder: Sequence[Rung]) -> list[str]:
     """Write ``stem.png`` and ``stem.svg``: masked PSNR and masked FLIP against time for one scene.
 
     Returns the two paths.
     """
+    paths = _paths(stem)
+    pages.keep(paths, ("scene chart", title, _drawn(methods, ladder)),
+               lambda: _plot_scene(stem, title, methods, ladder))
+    return paths
+
+
+def _plot_scene(stem, title: str, methods: Sequence[dict], ladder: Sequence[Rung]) -> list[str]:
     figure = Figure(figsize=(10, 3.9), layout="constrained")
     panels = figure.subplots(1, 2)
     for axes, metric in zip(panels, CHART_METRICS):
@@ -126,6 +146,13 @@ def plot_summary(stem, scenes: dict[str, tuple[Sequence[dict], Sequence[Rung]]])
     colour; the methods share one marker per ``method`` (else ``label``) across scenes, so a scene with
     Fresnel variants shows one point per mode with the same marker. No Pareto front (it is per scene).
     """
+    paths = _paths(stem)
+    pages.keep(paths, ("summary chart", [[name, _drawn(*scene)] for name, scene in scenes.items()]),
+               lambda: _plot_summary(stem, scenes))
+    return paths
+
+
+def _plot_summary(stem, scenes: dict[str, tuple[Sequence[dict], Sequence[Rung]]]) -> list[str]:
     figure = Figure(figsize=(11, 4.4), layout="constrained")
     panels = figure.subplots(1, 2)
     labels = list(dict.fromkeys(m.get("method", m["label"]) for methods, _ in scenes.values() for m in methods))

@@ -52,7 +52,6 @@ from typing import Any, Sequence
 import numpy as np
 
 from envmap_core.files import write_text
-from envmap_core.image_io import write_image
 from envmap_core.methods import EMULATED_DEVICE, MethodSpec
 from envmap_core.scene import Scene, dump_scene, scene_digest
 
@@ -142,12 +141,12 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
     # error maps: FLIP on its fixed 0..1 scale, |difference| on one scale per scene
     vmax = _absdiff_scale([d for _, d in diffs.values()])
     for slug, (flip_map, diff) in diffs.items():
-        errormaps.write_map(folder / f"{slug}.flip.png", flip_map, kind="flip")
-        errormaps.write_map(folder / f"{slug}.absdiff.png", diff, kind="absdiff", vmax=vmax)
+        pages.write_error_map(folder / f"{slug}.flip.png", flip_map, kind="flip")
+        pages.write_error_map(folder / f"{slug}.absdiff.png", diff, kind="absdiff", vmax=vmax)
     for entry in entries:           # figures with colour bars, for the cube-map methods
-        errormaps.write_figure(folder / f"{entry['slug']}.flip.figure.png", diffs[entry["slug"]][0], kind="flip")
-    errormaps.write_colorbar(folder / "flip.colorbar.png", kind="flip")
-    errormaps.write_colorbar(folder / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
+        pages.write_error_figure(folder / f"{entry['slug']}.flip.figure.png", diffs[entry["slug"]][0], kind="flip")
+    pages.write_colorbar(folder / "flip.colorbar.png", kind="flip")
+    pages.write_colorbar(folder / "absdiff.colorbar.png", kind="absdiff", vmax=vmax)
     if mask is not None:
         _write_png(folder / "mask.png", np.repeat(mask[..., None], 3, -1).astype(np.float32))
 
@@ -170,7 +169,7 @@ def _present_scene(scene: Scene, results: Sequence[engine.CaseResult], out_dir: 
             "methods": entries, "ladder": ladder_entries, "cycles_ranking": _cycles_ranking(entries),
             "failed": failures, "equal_time": equal, "toml": dump_scene(scene)}
     if linear and _ships_linear(entry):
-        _write_text(folder / "linear.js", pages.linear_script(linear))
+        pages.write_linear(folder / "linear.js", linear)
     return entry
 
 
@@ -261,7 +260,7 @@ def _absdiff_scale(diffs: Sequence[np.ndarray]) -> float:
     return errormaps.absdiff_scale(diffs)
 
 
-_write_png = write_image
+_write_png = pages.write_png
 
 
 # ---------------------------------------------------------------------------- the whole report

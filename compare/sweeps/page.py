@@ -60,7 +60,17 @@ _AXIS_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "flip": "FLIP", "hdr_flip":
 # ---------------------------------------------------------------------------- the curve
 
 def plot_failure_curve(result: SweepResult, path_stem: str | Path) -> None:
-    """Write the failure curve as ``<path_stem>.png`` and ``.svg``."""
+    """Write the failure curve as ``<path_stem>.png`` and ``.svg``, unless they were drawn from the same
+    curves by the same code (:func:`compare.pages.keep`)."""
+    sweep, failure = result.sweep, result.sweep.failure
+    drawn = [sweep.name, result.quick, failure.describe(), failure.metric, failure.threshold, failure.masked,
+             sweep.scale, sweep.axis_label, list(sweep.values),
+             [[label, *result.curve(label), result.breaking.get(label)] for label in result.labels]]
+    pages.keep([f"{path_stem}{suffix}" for suffix in (".png", ".svg")], ("failure curve", drawn),
+               lambda: _plot_failure_curve(result, path_stem))
+
+
+def _plot_failure_curve(result: SweepResult, path_stem: str | Path) -> None:
     sweep, failure = result.sweep, result.sweep.failure
     figure = Figure(figsize=(7.2, 4.2), dpi=110, layout="constrained")
     ax = figure.add_subplot()
