@@ -9,9 +9,10 @@ opened from ``file://`` may load scripts beside it, but not ``fetch()`` them); t
 Files kept by content: the pages' images (:func:`write_png`, :func:`write_error_map`,
 :func:`write_error_figure`, :func:`write_colorbar`), linear scripts (:func:`write_linear`) and charts (:func:`keep`, the
 charts' modules) are written only when what decides them changed since they were written
-(:func:`envmap_core.files.write_unless_current`): their inputs, and the code and libraries that draw them
+(:func:`write_unless_current`): their inputs, and the code and libraries that draw them
 (:func:`drawing_code`). A rerun of the report with nothing changed writes its HTML, JSON and CSV again,
-and no image.
+and no image. The key and each file's size and modification time are kept in a stamp beside the first
+file (``.<name>.key``); a file replaced, touched or removed since is written again.
 
 Autoescaping is on: every value a template prints is HTML-escaped unless marked ``safe`` (the
 inline CSS, JS and the JSON data block, which the caller makes safe to embed). Number formats are
@@ -27,6 +28,7 @@ import importlib.metadata
 import importlib.util
 import json
 import math
+import os
 import zlib
 from importlib import resources
 from pathlib import Path
@@ -37,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envmap_core.files import write_text, write_unless_current
+from envmap_core.files import write_text
 from envmap_core.image_io import srgb8, write_image
 
 from compare.errors import InputError
@@ -46,7 +48,7 @@ from compare.scoring import errormaps, metrics
 
 __all__ = ["render_page", "asset", "page_folder", "ms", "fixed", "number", "json_safe",
            "LINEAR_FORMAT", "LINEAR_FORMAT_DOC", "encode_linear", "decode_linear", "linear_script", "viewer_script",
-           "ViewerImage", "write_viewer", "drawing_code", "content_key", "keep", "write_png", "write_error_map",
+           "ViewerImage", "write_viewer", "write_unless_current", "drawing_code", "content_key", "keep", "write_png", "write_error_map",
            "write_error_figure", "write_colorbar", "write_linear"]
 
 
@@ -197,6 +199,50 @@ def linear_script(images) -> str:
 
 
 # ---------------------------------------------------------------------------- files kept by content
+
+def _stamp_path(path: str) -> str:
+    folder, name = os.path.split(os.path.abspath(path))
+    return os.path.join(folder, f".{name}.key")
+
+
+def _file_state(path: str) -> list[int] | None:
+    try:
+        status = os.stat(path)
+    except OSError:
+        return None
+    return [status.st_size, status.st_mtime_ns]
+
+
+def write_unless_current(paths, key: str, write) -> bool:
+    """Call ``write()``, which writes every file of ``paths``, unless they hold what ``key`` names.
+
+    ``key`` names the files' content (a digest of everything that decides it, the caller's). The
+    files are current when the stamp beside the first one (``.<name>.key``) holds ``key`` and the
+    size and modification time each file had when it was written: a file another writer replaced,
+    touched or removed since is not. Returns whether ``write`` ran. The stamp is written after
+    ``write`` returns, atomically; an error leaves the previous stamp, which then no longer matches
+    a file ``write`` replaced.
+    """
+    paths = [os.fspath(p) for p in paths]
+    if not paths:
+        raise ValueError("write_unless_current needs at least one path")
+    stamp = _stamp_path(paths[0])
+    try:
+        with open(stamp, encoding="utf-8") as file:
+            recorded = json.load(file)
+    except (OSError, ValueError):
+        recorded = None
+    states = [_file_state(p) for p in paths]
+    if (isinstance(recorded, dict) and recorded.get("key") == key and None not in states
+            and recorded.get("files") == states):
+        return False
+    write()
+    states = [_file_state(p) for p in paths]
+    if None in states:
+        raise FileNotFoundError(f"{paths[states.index(None)]}: the writer did not write it")
+    write_text(stamp, json.dumps({"key": key, "files": states}) + "\n")
+    return True
+
 
 #: the modules whose code draws the pages' images and charts (their sources are in every key)
 DRAWING_MODULES = ("envmap_core.image_io", "compare.pages", "compare.scoring.errormaps", "compare.report.charts",

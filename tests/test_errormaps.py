@@ -87,7 +87,7 @@ def test06_write_unless_current_skips_only_what_it_wrote_from_the_same_key(tmp_p
     """A second write with the same key is skipped; another key, a file touched or removed since, or a
     stamp lost writes again. Bugs caught: the stamp ignoring the key (a changed chart never redrawn), or
     ignoring the file's state (a file replaced by hand kept as if current)."""
-    from envmap_core.files import write_unless_current
+    from compare.pages import write_unless_current
 
     target, writes = tmp_path / "chart.png", []
 
