@@ -24,6 +24,7 @@ Layout of ``out_dir``::
     <scene>/linear.js (an HDR scene's linear images, for the viewer's exposure: compare.pages.linear_script)
     <scene>/<variant>.flip.figure.png (map beside its colour bar)  <scene>/{flip,absdiff}.colorbar.png
     sweeps/index.html  sweeps/breaking_points.csv  sweeps/sweeps.json  sweeps/<sweep>.{png,svg,csv}
+    .<name>.key beside each image, chart and linear script: the digest it was drawn from (compare.pages.keep)
 
 Scored images: each scene's display transform (:mod:`compare.scoring.display`; the default is
 :data:`compare.scoring.metrics.SCORED_IMAGES`), named per scene in ``metrics.json`` (``display``:
