@@ -193,3 +193,17 @@ def test07_a_task_killed_by_a_signal_in_both_workers_succeeds_in_a_fresh_process
     retries = _fresh_retries_logged(caplog)
     assert len(retries) == 1 and retries[0].startswith("glass/crashy: KilledWorker: the worker process died on "
                                                       "both attempts") and retries[0].count(SIGSEGV) == 2, retries
+
+
+def _environment(names):
+    return {name: os.environ.get(name) for name in names}
+
+
+def test08_the_workers_do_not_get_the_malloc_trim_threshold_dask_sets(executor):
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in every worker (its pre-spawn-environ), under which
+    Mitsuba's LLVM kernels crash on the glass scenes (compare.engine.executors.UNSET_WORKER_ENVIRONMENT);
+    the workers started here do not have it, and keep Dask's other settings (OMP_NUM_THREADS=1). Fails
+    when the override does not reach the nanny, or replaces Dask's whole environment."""
+    assert "MALLOC_TRIM_THRESHOLD_" not in os.environ
+    seen = dict(executor.map(_environment, [(("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS"),)] * 2))
+    assert all(env == {"MALLOC_TRIM_THRESHOLD_": None, "OMP_NUM_THREADS": "1"} for env in seen.values()), seen

@@ -22,8 +22,9 @@ task has died on both attempts, is part of its :class:`TaskFailure` message; the
 another worker process (the dead one is gone). A task whose worker was killed by a signal on both
 attempts (a native crash) runs once more in a fresh process of its own, spawned here outside Dask
 (:func:`_in_fresh_process`), before it is called failed: Mitsuba's LLVM kernels have been seen to
-crash (SIGSEGV in a ray-intersection kernel) in two Dask workers that render side by side, never in
-plain processes doing the same. At most one task per worker thread is in flight,
+crash (SIGSEGV in a kernel that calls Embree) on the glass scenes' renders where glibc's malloc trim
+threshold is set, which Dask's nanny sets in every worker: the workers started here do not get it
+(:data:`UNSET_WORKER_ENVIRONMENT`), and the retry is what is left for a worker of another cluster. At most one task per worker thread is in flight,
 so a worker that dies takes only its own task with it, not the one queued behind it.
 """
 
@@ -56,7 +57,7 @@ from envmap_core.backend import BackendUnavailable
 
 from compare.errors import InputError
 
-__all__ = ["TaskFailure", "WorkerDeath", "Executor", "SerialExecutor", "DaskExecutor", "make_executor",
+__all__ = ["TaskFailure", "WorkerDeath", "Executor", "SerialExecutor", "DaskExecutor", "make_executor", "UNSET_WORKER_ENVIRONMENT",
            "one_line"]
 
 log = logging.getLogger(__name__)
@@ -524,6 +525,22 @@ def _in_fresh_process(function, args, threads: int):
     return value if ok else TaskFailure(f"in a fresh process: {value}", 3)
 
 
+#: what Dask's nanny sets in a worker's environment that this project's workers do not get: with glibc's
+#: malloc trim threshold set (Dask's default 65536), a freed large block is unmapped at once, and
+#: Mitsuba's LLVM kernels then crash (SIGSEGV in a kernel that calls Embree) on the glass scenes'
+#: deterministic renders, in a plain process too: glass_slab's 96 px, 16 x 16 render with jitter seed 1
+#: crashed in 2 of 3 runs alone and 10 of 12 beside another (seed 2: 0 of 12); without the variable, 0 of
+#: 19 renders crashed (and 0 of 26 earlier). So it is a read of freed memory inside Mitsuba or drjit,
+#: which glibc's default (the freed block stays mapped) hides; whose memory it is was not found.
+UNSET_WORKER_ENVIRONMENT = ("MALLOC_TRIM_THRESHOLD_",)
+
+
+def _worker_environment() -> dict:
+    """Dask's ``distributed.nanny.pre-spawn-environ`` less :data:`UNSET_WORKER_ENVIRONMENT`."""
+    environ = dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {}
+    return {k: v for k, v in environ.items() if k not in UNSET_WORKER_ENVIRONMENT}
+
+
 class DaskExecutor(Executor):
     """Tasks on a ``dask.distributed`` cluster: a LocalCluster of ``workers`` processes, or the
     scheduler at ``scheduler`` (``tcp://host:port``, started with ``dask scheduler`` / ``dask worker``).
@@ -547,7 +564,8 @@ class DaskExecutor(Executor):
                     raise InputError(f"--workers must be >= 1, got {workers}")
                 dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
                                  "distributed.scheduler.allowed-failures": 1,
-                                 "distributed.worker.daemon": False})
+                                 "distributed.worker.daemon": False,
+                                 "distributed.nanny.pre-spawn-environ": _worker_environment()})
                 self._watch = _DeathWatch()
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                             dashboard_address=None, silence_logs=40,
