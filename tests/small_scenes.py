@@ -14,7 +14,7 @@ from typing import Any, Mapping, Sequence
 
 from envmap_core.scene import Scene, parse_scene
 
-__all__ = ["DISTANT", "BOX", "scene_toml", "make_scene", "SWEEP_BASE", "sweep_toml", "toml_value"]
+__all__ = ["DISTANT", "BOX", "scene_toml", "make_scene", "SWEEP_BASE", "sweep_toml", "toml_value", "leftovers"]
 
 DISTANT = {"kind": "distant", "procedural": "grid", "face_size": 16}
 BOX = {"kind": "box", "procedural": "grid", "half_size": 4.0, "face_size": 16}
@@ -78,3 +78,10 @@ def sweep_toml(values: str = "[0.0, 1.0, 2.0]", *, scene: str = "base.toml",
             f'parameter = "objects[0].position[0]"\nvalues = {values}\nmethods = {toml_value(list(methods))}\n'
             f'[failure]\nmetric = "psnr"\nthreshold = {toml_value(threshold)}\n'
             + ("" if quick is None else f"[quick]\n{_table(quick)}"))
+
+
+def leftovers(folder: Path, *, recursive: bool = False) -> list[Path]:
+    """The hidden files in ``folder`` that are not the stamp of a file kept by content
+    (:func:`compare.pages.keep`: ``.<name>.key`` beside ``<name>``): temporary files a writer left."""
+    hidden = Path(folder).rglob(".*") if recursive else Path(folder).glob(".*")
+    return [p for p in hidden if not (p.name.endswith(".key") and (p.parent / p.name[1:-4]).is_file())]

@@ -38,7 +38,7 @@ from envmap_core.methods.lookups import box_radiance
 from envmap_core.methods.proxy import box_direction
 from envmap_core.render import Renderer
 from envmap_core.scene import Display, load_scene
-from small_scenes import make_scene
+from small_scenes import leftovers, make_scene
 
 from conftest import SCENES
 
@@ -214,7 +214,7 @@ def test05_the_fit_command_prints_and_writes_its_json(tmp_path, capsys, groundtr
     assert rc == 0
     document = json.loads(printed)
     assert json.loads((out / "fit.json").read_text()) == document
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]          # no temporary left
+    assert not leftovers(out)          # no temporary left (a stamp of a kept image is no temporary)
     for end in ("before", "after"):
         assert math.isfinite(document[end]["scores"]["psnr_masked"])
     assert document["before"]["params"]["proxy_center"] == "0.3,0,0"
@@ -252,7 +252,7 @@ def test05b_the_fit_command_writes_its_page(tmp_path, capsys, groundtruth_cache)
     for bar in ("flip.colorbar.png", "absdiff.colorbar.png"):
         assert iio.imread(out / bar).ndim == 3
     assert np.any(images["after"] != images["before"])
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    assert not leftovers(out)
 
 
 @pytest.mark.parametrize("argv,expected", [

@@ -19,7 +19,7 @@ from compare.errors import InputError
 from envmap_core import methods as registry
 from envmap_core.image_io import srgb8
 from envmap_core.scene import SceneError
-from small_scenes import SWEEP_BASE, scene_toml, sweep_toml
+from small_scenes import SWEEP_BASE, leftovers, scene_toml, sweep_toml
 
 # the methods the synthetic renderers know (the report takes its methods from the settings now, not the backend)
 METHODS = tuple(registry.spec(name) for name in ("constant_eye", "per_pixel_eye", "box_projected"))
@@ -180,8 +180,7 @@ def test01_files_are_written(synthetic_report):
         assert (out / name).is_file(), name
     # atomic writes leave no temporary files behind: a hidden file is the stamp of a file kept by content
     # (compare.pages.keep: .<name>.key beside <name>)
-    hidden = [p for p in out.rglob(".*")]
-    assert hidden and all(p.name.endswith(".key") and (p.parent / p.name[1:-4]).is_file() for p in hidden), hidden
+    assert list(out.rglob(".*.key")) and not leftovers(out, recursive=True)
 
 
 def test02_page_is_offline_and_complete(synthetic_report):
