@@ -7,8 +7,8 @@ opened from ``file://`` may load scripts beside it, but not ``fetch()`` them); t
 ``display.js`` decodes them and applies the display transform.
 
 Files kept by content: the pages' images (:func:`write_png`, :func:`write_error_map`,
-:func:`write_error_figure`, :func:`write_colorbar`), linear scripts (:func:`write_linear`) and charts (:func:`keep`, the
-charts' modules) are written only when what decides them changed since they were written
+:func:`write_error_figure`, :func:`write_colorbar`), linear scripts (:func:`write_linear`) and charts
+(:func:`keep`, the charts' modules) are written only when what decides them changed since they were written
 (:func:`write_unless_current`): their inputs, and the code and libraries that draw them
 (:func:`drawing_code`). A rerun of the report with nothing changed writes its HTML, JSON and CSV again,
 and no image. The key and each file's size and modification time are kept in a stamp beside the first
@@ -48,8 +48,8 @@ from compare.scoring import errormaps, metrics
 
 __all__ = ["render_page", "asset", "page_folder", "ms", "fixed", "number", "json_safe",
            "LINEAR_FORMAT", "LINEAR_FORMAT_DOC", "encode_linear", "decode_linear", "linear_script", "viewer_script",
-           "ViewerImage", "write_viewer", "write_unless_current", "drawing_code", "content_key", "keep", "write_png", "write_error_map",
-           "write_error_figure", "write_colorbar", "write_linear"]
+           "ViewerImage", "write_viewer", "write_unless_current", "drawing_code", "content_key", "keep", "write_png",
+           "write_error_map", "write_error_figure", "write_colorbar", "write_linear"]
 
 
 def ms(seconds) -> str:

@@ -24,7 +24,8 @@ attempts (a native crash) runs once more in a fresh process of its own, spawned 
 (:func:`_in_fresh_process`), before it is called failed: Mitsuba's LLVM kernels have been seen to
 crash (SIGSEGV in a kernel that calls Embree) on the glass scenes' renders where glibc's malloc trim
 threshold is set, which Dask's nanny sets in every worker: the workers started here do not get it
-(:data:`UNSET_WORKER_ENVIRONMENT`), and the retry is what is left for a worker of another cluster. At most one task per worker thread is in flight,
+(:data:`UNSET_WORKER_ENVIRONMENT`), and the retry is what is left for a worker of another cluster.
+At most one task per worker thread is in flight,
 so a worker that dies takes only its own task with it, not the one queued behind it.
 """
 
@@ -57,8 +58,8 @@ from envmap_core.backend import BackendUnavailable
 
 from compare.errors import InputError
 
-__all__ = ["TaskFailure", "WorkerDeath", "Executor", "SerialExecutor", "DaskExecutor", "make_executor", "UNSET_WORKER_ENVIRONMENT",
-           "one_line"]
+__all__ = ["TaskFailure", "WorkerDeath", "Executor", "SerialExecutor", "DaskExecutor", "make_executor",
+           "UNSET_WORKER_ENVIRONMENT", "one_line"]
 
 log = logging.getLogger(__name__)
 
@@ -530,7 +531,7 @@ def _in_fresh_process(function, args, threads: int):
 #: Mitsuba's LLVM kernels then crash (SIGSEGV in a kernel that calls Embree) on the glass scenes'
 #: deterministic renders, in a plain process too: glass_slab's 96 px, 16 x 16 render with jitter seed 1
 #: crashed in 2 of 3 runs alone and 10 of 12 beside another (seed 2: 0 of 12); without the variable, 0 of
-#: 19 renders crashed (and 0 of 26 earlier). So it is a read of freed memory inside Mitsuba or drjit,
+#: 19 renders crashed. So it is a read of freed memory inside Mitsuba or drjit,
 #: which glibc's default (the freed block stays mapped) hides; whose memory it is was not found.
 UNSET_WORKER_ENVIRONMENT = ("MALLOC_TRIM_THRESHOLD_",)
 
